@@ -12,6 +12,7 @@
         eps_n: 0.14
         valve:
           dac: {bits: 8, u_lo: 3.0, u_hi: 7.0}   # the paper limited the DAC span to <= 4 V
+          exhaust_cda: 4.0e-7                    # calibrated vent-side restriction (docs/plant.md)
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}     # calibrated series restriction (docs/plant.md)
       elbow:
         pam_type: dmsp10
@@ -19,6 +20,7 @@
         eps_n: 0.14
         valve:
           dac: {bits: 8, u_lo: 3.0, u_hi: 7.0}
+          exhaust_cda: 4.0e-7
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}
       sensors:
         pot:                          # the simulated hardware's calibration; potentiometer_publisher

@@ -45,6 +45,10 @@ class ConfigError(ValueError):
         where = f"{self.source}: " if self.source else ""
         super().__init__(f"{where}{key}: {problem}")
 
+    def __reduce__(self) -> tuple[type, tuple[str, str, str | None]]:
+        """Pickle by the constructor's arguments (the error crosses process pools)."""
+        return type(self), (self.key, self.problem, self.source)
+
 
 @dataclass(frozen=True)
 class Spec:

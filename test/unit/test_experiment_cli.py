@@ -37,3 +37,20 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_a_plant_error_in_a_worker_process_reaches_the_caller_intact():
+    import pickle
+
+    from spanmorph_ros.analysis.experiments import SineSpec, run_many
+    from spanmorph_ros.core.config import ConfigError
+    from spanmorph_ros.core.plant.rig import PlantParams, PressureLimitError
+    from spanmorph_ros.core.plant.valve import InvalidCommand
+
+    for exc in (PressureLimitError("shoulder_A", 6.2e5, 6e5, 1.5), InvalidCommand("elbow", float("inf")),
+                ConfigError("plant.supply_pressure", "too high", "rig.yaml")):
+        copy = pickle.loads(pickle.dumps(exc))
+        assert type(copy) is type(exc) and str(copy) == str(exc)
+    specs = [SineSpec("shoulder", 9e5, 5.0, 2.0, 1.0, 1, 0.02, 0)] * 2  # above the DMSP-20's 6 bar
+    with pytest.raises(ConfigError, match="supply_pressure"):
+        run_many(PlantParams(), specs, workers=2)

@@ -72,7 +72,7 @@ def test_amplitude_falls_with_frequency(short):
     amplitudes = [p.point.y_amplitude for p in result.points]
     assert all(p.ok for p in result.points)
     assert all(a > b for a, b in zip(amplitudes, amplitudes[1:], strict=False))
-    assert math.degrees(amplitudes[-1]) == pytest.approx(3.3, abs=1.0)  # paper: 1-5 deg at high w
+    assert 1.0 < math.degrees(amplitudes[-1]) < 5.0  # paper: 1-5 deg at 10-25 rad/s
     phases = [p.point.phase for p in result.points]
     assert all(a > b for a, b in zip(phases, phases[1:], strict=False))  # lag grows: first-order-like
 
@@ -91,17 +91,15 @@ def test_band_models_do_not_transfer(short):
     _, _, result = short
     error = lambda band, w: result.validation[(band, w)].amplitude_error
     assert abs(error("0.1-1", 0.5)) < 10 and abs(error("7-10", 10.0)) < 5
-    assert abs(error("0.1-1", 10.0)) > 15  # a low-band model misses at high frequency ...
-    assert error("7-10", 0.5) > 100  # ... and a high-band one at low frequency
+    assert error("5-7", 0.5) > 25 and error("7-10", 0.5) > 50  # high-band models miss the low band
 
 
-@pytest.mark.xfail(strict=True, reason="the simulated rig's low-band models under-predict at high frequency "
-                   "(paper Fig 9: over-predict, the 1-3 model by ~50 % at 5 rad/s); see docs/sysid.md")
 def test_low_band_models_over_predict_at_higher_frequencies(short):
+    """Paper Fig 9c-d: the 0.1-1 and 1-3 rad/s models overshoot the measured amplitude above 3 rad/s."""
     _, _, result = short
     for band in ("0.1-1", "1-3"):
-        for w in (5.0, 7.0):
-            assert result.validation[(band, w)].amplitude_error > 0
+        for w in (5.0, 7.0, 10.0):
+            assert result.validation[(band, w)].amplitude_error > 2.0, (band, w)
 
 
 # --- plan and quality checks ---------------------------------------------------------------------

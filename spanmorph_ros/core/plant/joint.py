@@ -194,6 +194,8 @@ class JointModel:
         k_stop, c_stop = p.stop_stiffness, p.stop_damping
         q_lo, q_hi = self.q_lo, self.q_hi
         inv_tau = 1.0 / v.tau
+        c_ex = conductance_from_cda(v.exhaust_cda, gas) if v.exhaust_cda > 0.0 else math.inf
+        c_ex2 = c_ex * c_ex
 
         def rhs(q: float, qd: float, pa: float, pb: float, uv: float, ud: float
                 ) -> tuple[float, float, float, float, float, float, float]:
@@ -207,6 +209,9 @@ class JointModel:
             fa, dfa, va, dva = evaluate(L_n - x, -ld, pa - p_atm)
             fb, dfb, vb, dvb = evaluate(L_n + x, ld, pb - p_atm)
             c_sa, c_ae, c_sb, c_be = conductances(uv)
+            if c_ex < math.inf:
+                c_ae = c_ae * c_ex / math.sqrt(c_ae * c_ae + c_ex2)
+                c_be = c_be * c_ex / math.sqrt(c_be * c_be + c_ex2)
             port = c_sa + c_ae
             ka = c_line_a / math.sqrt(port * port + c_line_a2)
             port = c_sb + c_be

@@ -58,6 +58,10 @@ class PressureLimitError(PlantError):
         super().__init__(f"t={t:.4f} s: {muscle} at {p_gauge / 1e5:.4f} bar gauge exceeds its "
                          f"maximum working pressure {limit / 1e5:g} bar; the model is not valid there")
 
+    def __reduce__(self) -> tuple[type, tuple[str, float, float, float]]:
+        """Pickle by the constructor's arguments (the error crosses process pools)."""
+        return type(self), (self.muscle, self.p_gauge, self.limit, self.t)
+
 
 @dataclass(frozen=True)
 class PlantParams:

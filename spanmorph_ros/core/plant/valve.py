@@ -46,6 +46,10 @@ class InvalidCommand(ValueError):
         super().__init__(f"{joint} valve command {value!r} V refused: must be finite and within "
                          f"[{U_MIN:g}, {U_MAX:g}] V; the last good command is held")
 
+    def __reduce__(self) -> tuple[type, tuple[str, float]]:
+        """Pickle by the constructor's arguments (the error crosses process pools)."""
+        return type(self), (self.joint, self.value)
+
 
 @dataclass(frozen=True)
 class ValveParams:
@@ -63,6 +67,8 @@ class ValveParams:
                          lo=0.01, hi=1.0)
     leak: float = param(0.005, "leakage conductance of a closed path as a fraction of C [A]",
                         lo=0.0, hi=0.2)
+    exhaust_cda: float = param(0.0, "series restriction Cd*A of the exhaust ports (silencers); 0 = "
+                               "unrestricted [A]", unit="m^2", lo=0.0, hi=1e-4)
     tau: float = param(0.003, "spool first-order time constant tau_v [A]", unit="s", lo=1e-4, hi=1.0)
     u_centre: float = param(5.0, "command of the spool centre (both ports closed)", unit="V",
                             lo=U_MIN, hi=U_MAX)
