@@ -58,10 +58,10 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     node: Node | None = None
+    executor = SingleThreadedExecutor()
     code = 0
     try:
         node = make_node()
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop.set and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_SLICE)
@@ -78,5 +78,6 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
             if callable(hook):
                 hook()
             node.destroy_node()
+        executor.shutdown()  # before the context goes: a later Executor.__del__ would find it destroyed
         rclpy.try_shutdown()
     return code
