@@ -49,16 +49,27 @@ def test_deflection_grows_with_supply_pressure():
 
 
 @pytest.mark.parametrize("bar", [3, 6])
-def test_voltage_beyond_two_volts_from_centre_hardly_moves_the_joint(bar):
-    # Fig 6 / §II.A.1: inputs outside 3-7 V have negligible effect. Second period of 5 + 5 sin(0.1 t).
+def test_voltage_beyond_two_volts_from_centre_has_no_effect(bar):
+    # Fig 6 / §II.A.1: inputs outside 3-7 V have negligible effect. Two periods of 5 + 5 sin(0.1 t)
+    # against the same sine clipped to 3-7 V: the valve is fully open at 3 V / 7 V, so the joint
+    # moves the same.
+    t, theta, u, _ = sine_run(bench(bar), 0.1, 5.0, 2.0, 0.02)
+    clipped = bench(bar).run(lambda t: (min(7.0, max(3.0, 5.0 + 5.0 * math.sin(0.1 * t))),), 0.02, t[-1])
+    assert np.max(np.abs(np.degrees(clipped.theta[:, 0]) - theta)) < 0.1
+    assert np.ptp(theta) > 0.3 * RANGE_DEG  # while the joint does travel inside 3-7 V
+
+
+@pytest.mark.parametrize(("bar", "most"), [(3, 0.05), (6, 0.3)])
+def test_the_joint_settles_soon_after_the_command_leaves_3_to_7_volts(bar, most):
+    # Second period of 5 + 5 sin(0.1 t): at 3 bar the joint hardly moves while |u - 5| > 2 V; at 6 bar
+    # it is still travelling for a while (venting through the exhaust restriction; docs/plant.md).
     t, theta, u, _ = sine_run(bench(bar), 0.1, 5.0, 2.0, 0.02)
     second = t > 2 * math.pi / 0.1
     theta, outside = theta[second], np.abs(u[second] - 5.0) > 2.0
     edges = np.flatnonzero(np.diff(outside.astype(int)))
     moves = [np.ptp(theta[a:b + 2]) for a, b in zip(edges[::2], edges[1::2], strict=False)]
     assert len(moves) == 2  # one stretch above 7 V, one below 3 V
-    assert max(moves) < 0.05 * RANGE_DEG, moves
-    assert np.ptp(theta) > 0.3 * RANGE_DEG  # while the joint does travel inside 3-7 V
+    assert max(moves) < most * RANGE_DEG, moves
 
 
 def test_angle_voltage_loop_has_repeatable_hysteresis():

@@ -67,7 +67,7 @@ class ValveParams:
                          lo=0.01, hi=1.0)
     leak: float = param(0.005, "leakage conductance of a closed path as a fraction of C [A]",
                         lo=0.0, hi=0.2)
-    exhaust_cda: float = param(0.0, "series restriction Cd*A of the exhaust ports (silencers); 0 = "
+    exhaust_cda: float = param(4.0e-7, "series restriction Cd*A of the exhaust ports (silencers); 0 = "
                                "unrestricted [A]", unit="m^2", lo=0.0, hi=1e-4)
     tau: float = param(0.003, "spool first-order time constant tau_v [A]", unit="s", lo=1e-4, hi=1.0)
     u_centre: float = param(5.0, "command of the spool centre (both ports closed)", unit="V",
