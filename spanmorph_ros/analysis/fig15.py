@@ -28,7 +28,7 @@ from matplotlib.figure import Figure
 from scipy.optimize import minimize_scalar
 
 from spanmorph_ros.core.config import param
-from spanmorph_ros.core.sysid import MIN_SAMPLES, SineFit
+from spanmorph_ros.core.sysid import MIN_SAMPLES, SineFit, wrap_phase
 from spanmorph_ros.core.sysid import fit_sine as fit_at
 from spanmorph_ros.recording.errors import UnknownTopicError
 from spanmorph_ros.recording.reader import Bag
@@ -158,10 +158,6 @@ def fit_sine(t: np.ndarray, v: np.ndarray) -> SineFit:
     return fit_at(t, v, float(best.x))
 
 
-def _wrap(angle: float) -> float:
-    return math.pi - (math.pi - angle) % (2 * math.pi)
-
-
 def span_omega(stages: Stages) -> float:
     """Angular frequency of the span command's sine fit [rad/s] (0 if it has too few samples)."""
     t, v = stages.span.signals["span"]
@@ -184,7 +180,7 @@ def tracking(stages: Stages, omega: float, min_fit_r2: float = 0.8) -> list[Trac
         target = fit_at(tt, tv, omega) if omega > 0 and min(len(tt), len(mt)) >= MIN_SAMPLES else None
         if target is not None and target.r2 >= min_fit_r2 and target.amplitude > 0:
             measured = fit_at(mt, mv, omega)
-            lag = _wrap(target.phase - measured.phase)
+            lag = wrap_phase(target.phase - measured.phase)
             ratio = measured.amplitude / target.amplitude
             out.append(Tracking(joint, ratio, lag, lag / omega, rms, "sine fit"))
         else:

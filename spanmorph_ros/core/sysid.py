@@ -239,8 +239,8 @@ def check_sampling(omega: float, dt: float) -> None:
         raise NyquistError(omega, dt)
 
 
-def _wrap(angle: float) -> float:
-    """Angle in (-pi, pi]."""
+def wrap_phase(angle: float) -> float:
+    """``angle`` [rad] wrapped into (-pi, pi]."""
     return math.pi - (math.pi - angle) % (2 * math.pi)
 
 
@@ -291,8 +291,8 @@ def frequency_point(data: Dataset, min_cycles: float = 2.0) -> FrequencyPoint:
         raise InsufficientDataError(f"{data.name or 'record'}: the input has no component at "
                                     f"{data.omega:g} rad/s")
     h = fy.phasor / fu.phasor
-    return FrequencyPoint(data.omega, abs(h), _wrap(math.atan2(h.imag, h.real)), fu.amplitude, fy.amplitude,
-                          fy.r2, fu.r2, data.cycles, data.dt)
+    return FrequencyPoint(data.omega, abs(h), wrap_phase(math.atan2(h.imag, h.real)), fu.amplitude,
+                          fy.amplitude, fy.r2, fu.r2, data.cycles, data.dt)
 
 
 # --- models and simulation -------------------------------------------------------------------------
@@ -774,5 +774,5 @@ def validate(model: Model, data: Dataset) -> Validation:
     y_model = fm.amplitude * np.sin(fm.omega * t + fm.phase)
     total = _detrended_ss(t, data.y[w])
     r2 = 1.0 - float(np.sum((y - y_model) ** 2)) / total if total > 0 else -math.inf
-    return Validation(data.omega, err, _wrap(fm.phase - fd.phase), r2, fd.amplitude, fm.amplitude, t, y,
+    return Validation(data.omega, err, wrap_phase(fm.phase - fd.phase), r2, fd.amplitude, fm.amplitude, t, y,
                       y_model)

@@ -136,11 +136,13 @@ def test_pressure_never_exceeds_supply_nor_the_muscle_limit(name):
 @settings(max_examples=15, deadline=None)
 @given(st.lists(st.floats(min_value=0.0, max_value=10.0), min_size=1, max_size=6))
 def test_pressure_stays_within_supply_for_any_command_sequence(levels):
-    # A fed muscle that the coasting joint lengthens is compressed faster than the line vents it:
-    # it may pass the supply by ~100 Pa (Radau agrees, e.g. 84 Pa for [5 V, 0 V]); never by 0.1 %.
+    # A muscle that the coasting joint lengthens is compressed faster than the line and the exhaust
+    # restriction vent it: it may pass the supply by up to ~800 Pa (0.13 %, worst of all 3-step
+    # sequences of 0, 3, 5, 7, 10 V on either joint); never by 0.5 %, well inside the 1 % margin
+    # above each muscle's limit at which the plant raises PressureLimitError.
     rig = Rig(PlantParams(), joints=("elbow",))
     traj = rig.run([[u] for u in levels for _ in range(15)], 0.02)
-    assert traj.pressure.max() <= rig.params.supply_pressure * (1 + 1e-3)
+    assert traj.pressure.max() <= rig.params.supply_pressure * (1 + 5e-3)
 
 
 def test_a_pressure_above_the_muscle_limit_is_reported():
