@@ -47,6 +47,11 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
         pids = [int(m.group(1)) for line in lines if (m := re.search(r"up: /\w+ \(pid (\d+)\)", line))]
         assert len(pids) == 8  # 7 rig nodes + recorder
         assert any("ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in line for line in lines)
+        wanted = ("/rig/raw", "/joints/state", "/valve/shoulder/command", "/wing/measured", "/span/command")
+        deadline = time.monotonic() + 20.0  # the recorder subscribes as it discovers each topic
+        while time.monotonic() < deadline and not all(any(f"recording {t} " in line for line in lines)
+                                                       for t in wanted):
+            time.sleep(0.05)
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:  # let the graph run and the recorder write a few chunks
             time.sleep(0.1)
@@ -62,5 +67,5 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
     report = verify(bag)
     assert not report.problems, report.problems
     counts = {name: info.count for name, info in Bag(bag).topics.items()}
-    for topic in ("/rig/raw", "/joints/state", "/valve/shoulder/command", "/wing/measured", "/span/command"):
-        assert counts.get(topic, 0) > 50, (topic, counts)
+    for topic in wanted:
+        assert counts.get(topic, 0) > 50, (topic, sorted(counts.items()))

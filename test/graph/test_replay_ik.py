@@ -56,6 +56,11 @@ def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path):
         while sub.get_publisher_count() < 1 and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
         assert sub.get_publisher_count() >= 1
+        # Discovery is not symmetric: the IK's writer may match this reader a little after this reader
+        # sees it, and what it publishes before that is lost. Give both sides time to match.
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
         player = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.cli", "bag", "play", str(bag),
                                    "--topics", "/joints/state", "--wait-subscribers", "15"], env=env,
                                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
