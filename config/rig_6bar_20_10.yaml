@@ -59,8 +59,9 @@ potentiometer_publisher:
       shoulder: {offset_counts: 100.0} # must match the potentiometer actually fitted (plant.sensors.pot in sim)
     filter: {position_tau: 0.0, velocity_tau: 0.05}
 
-# PID gains (V/rad, V/(rad s), V s/rad) hand-tuned on the simulated rig at 0.5 rad/s span sine;
-# `spanmorph tune` writes gains in this same format.
+# PID gains (V/rad, V/(rad s), V s/rad), hand-tuned on the simulated rig at 0.5 rad/s span sine
+# before the exhaust restriction was calibrated. `spanmorph tune` writes gains in this same format;
+# its gains track better on the sim (README, "Tracking"); these stay as the baseline.
 joint_pid_shoulder:
   ros__parameters:
     pid: {kp: 10.0, ki: 5.0, kd: 0.0, u_min: 3.0, u_max: 7.0}
