@@ -490,7 +490,8 @@ def to_json(results: dict[str, JointResult], options: SweepOptions, source: dict
         freqs = [p.nominal for p in r.points]
         matrix = {key: [[_clean(getattr(r.validation[(n, w)], attr) * scale) for w in freqs] for n in names]
                   for key, attr, scale in (("amplitude_error_pct", "amplitude_error", 1.0),
-                                           ("phase_error_deg", "phase_error", DEG), ("r2", "r2", 1.0))}
+                                           ("phase_error_deg", "phase_error", DEG), ("r2", "r2", 1.0),
+                                           ("fit_r2", "fit_r2", 1.0))}
         joints[joint] = {"points": points, "bands": bands,
                          "validation": {"bands": names, "freqs_rad_per_s": freqs, **matrix}}
     return {"format": FORMAT,
@@ -528,7 +529,9 @@ def load_band_model(path: str | Path, band: str, joint: str | None = None
         raise SweepError(f"{path}: cannot read a results file: {exc}") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise SweepError(f"{path}: not a {FORMAT} results file (written by `spanmorph sysid sweep`)")
-    joints = doc["joints"]
+    joints = doc.get("joints")
+    if not isinstance(joints, dict) or not joints:
+        raise SweepError(f"{path}: no joints in this results file")
     if joint is None:
         if len(joints) != 1:
             raise SweepError(f"{path}: holds joints {', '.join(joints)}; choose one with --joint")
@@ -630,12 +633,18 @@ def plot_validation(results: dict[str, JointResult], path: Path, options: SweepO
                 ax.plot(v.t[keep] - v.t[0], v.y_model[keep] * DEG, color=f"C{i}", lw=0.9,
                         label=f"{b.band.name} ({v.amplitude_error:+.0f} %)")
             ax.set(title=f"{joint} at {w:g} rad/s", xlabel="time [s]", ylabel="angle, de-trended [deg]")
-            ax.legend(fontsize=6)
+            if shown:
+                ax.legend(fontsize=6)
+            else:
+                ax.text(0.5, 0.5, "no band model", ha="center", va="center", transform=ax.transAxes)
             ax.grid(alpha=0.3)
         ax = panels[-1]
+        if not names:
+            ax.set(title="amplitude error [%]")
+            ax.text(0.5, 0.5, "no band model", ha="center", va="center", transform=ax.transAxes)
+            continue
         allw = [p.nominal for p in r.points]
-        m = np.array([[r.validation[(n, w)].amplitude_error for w in allw] for n in names]) if names else \
-            np.zeros((0, len(allw)))
+        m = np.array([[r.validation[(n, w)].amplitude_error for w in allw] for n in names])
         image = ax.imshow(np.clip(m, -100, 100), cmap="RdBu_r", vmin=-100, vmax=100, aspect="auto")
         for (i, j), value in np.ndenumerate(m):
             ax.text(j, i, f"{value:.0f}", ha="center", va="center", fontsize=5)

@@ -110,6 +110,8 @@ def run_sweep(args: argparse.Namespace) -> int:
         raise UsageError("--live runs a sweep (--backend sim or serial); --backend bag reads one")
     if args.port is not None and not (args.live and args.backend == "serial"):
         raise UsageError("--port is for --live --backend serial")
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a directory")
     wall = time.perf_counter()
     try:
         if args.live:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,8 @@ def register(subparsers: Any) -> None:
 def write_gains(path: Path, joint: str, pid: dict[str, Any], comment: str) -> Path:
     """Set ``joint_pid_<joint>: ros__parameters: pid:`` in ``path`` (created, or updated in place)."""
     doc: dict[str, Any] = {}
+    if path.is_dir():
+        raise UsageError(f"-o {path}: is a directory; give the YAML file to write")
     if path.exists():
         try:
             doc = yaml.safe_load(path.read_text()) or {}
@@ -80,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
     if not entry["ok"] and not args.force:
         raise UsageError(f"{args.model}: {joint} band {args.band} is flagged: {'; '.join(entry['problems'])} "
                          "(use --force to tune on it anyway)")
+    if args.method == "imc" and any(n.startswith("integrator-like") for n in entry.get("notes", ())):
+        print(f"warning: {joint} band {args.band} is integrator-like (tau at the search bound): IMC's "
+              f"Ti = tau gives almost no integral action; --method skogestad switches to its "
+              "integrating-process rule", file=sys.stderr)
     try:
         gains = tune(model, options)
         pid = gains.pid_params()

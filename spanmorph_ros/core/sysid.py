@@ -739,7 +739,9 @@ class Validation:
     ``amplitude_error``: 100 (model - measured)/measured amplitude at the record's omega [%];
     positive: the model over-predicts. ``phase_error``: model minus measured phase [rad].
     ``r2``: 1 - SSE / sum of squares of the de-trended measured angle, the model's steady output
-    against the measurement (amplitude and phase together; may be negative).
+    against the measurement (amplitude and phase together; may be negative). ``fit_r2``: the band
+    fit's own criterion with the model's gain and dynamics fixed: only the record's initial state,
+    offset and trend are fitted (for a band's own model on its own records, its ``TimeFit.r2``).
     ``t``, ``y``, ``y_model``: window times [s] and de-trended measured / simulated angle [rad]
     (offset, trend and, for the model, its start-up transient removed), for plotting.
     """
@@ -748,6 +750,7 @@ class Validation:
     amplitude_error: float
     phase_error: float
     r2: float
+    fit_r2: float
     data_amplitude: float
     model_amplitude: float
     t: np.ndarray
@@ -774,5 +777,10 @@ def validate(model: Model, data: Dataset) -> Validation:
     y_model = fm.amplitude * np.sin(fm.omega * t + fm.phase)
     total = _detrended_ss(t, data.y[w])
     r2 = 1.0 - float(np.sum((y - y_model) ** 2)) / total if total > 0 else -math.inf
-    return Validation(data.omega, err, wrap_phase(fm.phase - fd.phase), r2, fd.amplitude, fm.amplitude, t, y,
-                      y_model)
+    s = t - t[0]
+    left = data.y[w] - y_sim
+    nuisance = np.column_stack([_modes(model, s), np.ones_like(s), s])
+    rest = left - nuisance @ _lstsq(nuisance, left)
+    fit_r2 = 1.0 - float(rest @ rest) / total if total > 0 else -math.inf
+    return Validation(data.omega, err, wrap_phase(fm.phase - fd.phase), r2, fit_r2, fd.amplitude,
+                      fm.amplitude, t, y, y_model)

@@ -78,12 +78,17 @@ def test_amplitude_falls_with_frequency(short):
 
 
 def test_each_band_model_fits_its_own_band_best(short):
+    """Scored by the band fit's own criterion (mean R^2 with each record's initial state, offset and
+    trend free). The own model is the least-squares optimum over all first-order models, so this checks
+    the search converged; how far the others fall behind shows how distinct the bands are."""
     _, _, result = short
     names = [b.band.name for b in result.bands]
     assert names == ["0.1-1", "1-3", "3-5", "5-7", "7-10"]
     for b in result.bands:
         assert b.ok, b.problems
-        score = {n: np.mean([result.validation[(n, w)].r2 for w in b.freqs]) for n in names}
+        own = [result.validation[(b.band.name, w)].fit_r2 for w in b.freqs]
+        assert own == pytest.approx(b.fit.r2, abs=1e-9)
+        score = {n: np.mean([result.validation[(n, w)].fit_r2 for w in b.freqs]) for n in names}
         assert max(score, key=score.get) == b.band.name, score
 
 
@@ -92,6 +97,9 @@ def test_band_models_do_not_transfer(short):
     error = lambda band, w: result.validation[(band, w)].amplitude_error
     assert abs(error("0.1-1", 0.5)) < 10 and abs(error("7-10", 10.0)) < 5
     assert error("5-7", 0.5) > 25 and error("7-10", 0.5) > 50  # high-band models miss the low band
+    fit = lambda band, freqs: np.mean([result.validation[(band, w)].fit_r2 for w in freqs])
+    assert fit("0.1-1", (0.5, 1.0)) - fit("7-10", (0.5, 1.0)) > 0.5  # ... by far, in time too
+    assert fit("7-10", (7.0, 10.0)) - fit("0.1-1", (7.0, 10.0)) > 0.01
 
 
 def test_low_band_models_over_predict_at_higher_frequencies(short):
@@ -239,3 +247,10 @@ def test_cli_sweep_bag_without_topics_exits_2(tmp_path, capsys):
     assert main(["sysid", "sweep", "--backend", "bag", "--bag", str(bag), "--out", str(tmp_path / "o")]) == 2
     assert "not in the bag: /valve/shoulder/command" in capsys.readouterr().err
     shutil.rmtree(bag)
+
+
+def test_cli_sweep_refuses_an_out_path_that_is_a_file_before_running(tmp_path, capsys):
+    target = tmp_path / "results"
+    target.write_text("")
+    assert main(["sysid", "sweep", "--backend", "sim", "--freqs", "1", "--out", str(target)]) == 2
+    assert "exists and is not a directory" in capsys.readouterr().err

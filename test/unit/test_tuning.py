@@ -1,5 +1,6 @@
 """core.tuning (IMC, SIMC, predicted loop figures) and ``spanmorph tune``."""
 
+import json
 import math
 
 import numpy as np
@@ -135,3 +136,26 @@ def test_cli_tune_bad_input_exits_2(extra, message, tmp_path, capsys):
             "-o", str(tmp_path / "g.yaml"), *extra]
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_cli_tune_refuses_a_directory_output_and_a_results_file_without_joints(tmp_path, capsys):
+    argv = ["tune", "--band", "1-3", "--method", "imc", "--closed-loop-tau", "0.3"]
+    assert main([*argv, "--model", str(results_file(tmp_path)), "-o", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"format": sweep.FORMAT}))
+    assert main([*argv, "--model", str(empty), "-o", str(tmp_path / "g.yaml")]) == 2
+    assert "no joints in this results file" in capsys.readouterr().err
+
+
+def test_cli_tune_warns_that_imc_hardly_integrates_an_integrator_like_band(tmp_path, capsys):
+    path = results_file(tmp_path)
+    doc = json.loads(path.read_text())
+    doc["joints"]["shoulder"]["bands"]["1-3"]["notes"] = ["integrator-like: tau reached the search bound"]
+    path.write_text(json.dumps(doc))
+    argv = ["tune", "--model", str(path), "--band", "1-3", "--closed-loop-tau", "0.3",
+            "-o", str(tmp_path / "g")]
+    assert main([*argv, "--method", "imc"]) == 0
+    assert "integrator-like" in capsys.readouterr().err
+    assert main([*argv, "--method", "skogestad"]) == 0
+    assert "integrator-like" not in capsys.readouterr().err
