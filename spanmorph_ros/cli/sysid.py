@@ -58,6 +58,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--bands", help="model bands LO-HI [rad/s], comma-separated (default: the paper's five)")
     p.add_argument("--order", type=int, choices=(1, 2), help="band model order (default 1, as the paper)")
     p.add_argument("--delay", action="store_true", help="fit a dead time too")
+    p.add_argument("--command-topic", default=None, help="valve command topic of a recorded sweep, "
+                   "{joint} filled in (bag; default /valve/{joint}/command)")
+    p.add_argument("--state-topic", default=None, help="joint state topic of a recorded sweep "
+                   "(bag; default /joints/state)")
     p.add_argument("--u-centre", type=float, help="valve centre of a recorded command [V] (bag; default 5)")
     p.add_argument("--config", type=Path, help="rig params YAML: plant section (sim), dac section and node "
                    "params (--live); default: the rig's")
@@ -110,6 +114,8 @@ def run_sweep(args: argparse.Namespace) -> int:
         raise UsageError("--live runs a sweep (--backend sim or serial); --backend bag reads one")
     if args.port is not None and not (args.live and args.backend == "serial"):
         raise UsageError("--port is for --live --backend serial")
+    if (args.command_topic or args.state_topic) and args.backend != "bag":
+        raise UsageError("--command-topic and --state-topic are for --backend bag")
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a directory")
     wall = time.perf_counter()
@@ -132,8 +138,11 @@ def run_sweep(args: argparse.Namespace) -> int:
         else:
             if args.bag is None:
                 raise UsageError("--backend bag needs --bag PATH")
-            records = sweep.read_bag_sweep(args.bag, joints, options)
-            source = {"backend": "bag", "bag": str(args.bag), "valve_centre_V": options.u_centre}
+            topics = sweep.SweepTopics(**{k: v for k, v in (("command", args.command_topic),
+                                                            ("state", args.state_topic)) if v})
+            records = sweep.read_bag_sweep(args.bag, joints, options, topics)
+            source = {"backend": "bag", "bag": str(args.bag), "valve_centre_V": options.u_centre,
+                      "command_topic": topics.command, "state_topic": topics.state}
         acquired = time.perf_counter() - wall
         results = {j: sweep.analyse(j, recs, options) for j, recs in records.items()}
     except (SysidError, BagError, ConfigError) as exc:

@@ -31,23 +31,25 @@ def short():
     return options, records["shoulder"], sweep.analyse("shoulder", records["shoulder"], options)
 
 
-def write_sweep_bag(path: Path, records, joint="shoulder", state_joint=None, skip=(), centre=5.0) -> Path:
+def write_sweep_bag(path: Path, records, joint="shoulder", state_joint=None, skip=(), centre=5.0,
+                    command="/valve/{joint}/command", state="/joints/state") -> Path:
     """One ValveCommand per period (stamped at its start) and one JointState at its end."""
     header = lambda ns: T.message_class("std_msgs/msg/Header")(
         T.message_class("builtin_interfaces/msg/Time")(ns // 10**9, ns % 10**9), "")
     vc, js = "spanmorph_msgs/msg/ValveCommand", "sensor_msgs/msg/JointState"
+    command = command.format(joint=joint)
     with BagWriter(path) as w:
-        ids = {n: w.add_topic(Topic(n, T.schema(t))) for n, t in ((f"/valve/{joint}/command", vc),
-                                                                  ("/joints/state", js)) if n not in skip}
+        ids = {n: w.add_topic(Topic(n, T.schema(t)))
+               for n, t in ((command, vc), (state, js)) if n not in skip}
         t = T0
         for d in records:
             for u, y in zip(d.u, d.y, strict=True):
-                if f"/valve/{joint}/command" in ids:
-                    w.write(ids[f"/valve/{joint}/command"], t,
+                if command in ids:
+                    w.write(ids[command], t,
                             T.serialize(T.message_class(vc)(header(t), joint, float(u + centre), 0), vc))
                 t += round(d.dt * 1e9)
-                if "/joints/state" in ids:
-                    w.write(ids["/joints/state"], t + 1000, T.serialize(T.message_class(js)(
+                if state in ids:
+                    w.write(ids[state], t + 1000, T.serialize(T.message_class(js)(
                         header(t), [state_joint or joint], np.array([y]), np.zeros(1), np.zeros(0)), js))
     return path
 
@@ -254,3 +256,17 @@ def test_cli_sweep_refuses_an_out_path_that_is_a_file_before_running(tmp_path, c
     target.write_text("")
     assert main(["sysid", "sweep", "--backend", "sim", "--freqs", "1", "--out", str(target)]) == 2
     assert "exists and is not a directory" in capsys.readouterr().err
+
+
+def test_cli_sweep_reads_a_bag_recorded_under_other_topic_names(short, tmp_path, capsys):
+    _, records, _ = short
+    bag = write_sweep_bag(tmp_path / "sweep", records[1:3], command="/rig1/{joint}_valve",
+                          state="/rig1/joints")
+    argv = ["sysid", "sweep", "--backend", "bag", "--bag", str(bag), "--freqs", "1,3", "--cycles", "2",
+            "--window", "2", "--bands", "1-3", "--out", str(tmp_path / "out")]
+    assert main(argv) == 2
+    assert "not in the bag: /valve/shoulder/command" in capsys.readouterr().err
+    assert main([*argv, "--command-topic", "/rig1/{joint}_valve", "--state-topic", "/rig1/joints"]) == 0
+    doc = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert doc["source"]["command_topic"] == "/rig1/{joint}_valve"
+    assert doc["joints"]["shoulder"]["bands"]["1-3"]["ok"]
