@@ -10,6 +10,7 @@ import time
 
 import rclpy
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import WingTarget
 
 from spanmorph_ros.graph import NodeSpec, Supervisor, default_config, rig_graph
@@ -20,6 +21,10 @@ CONFIG = default_config()
 
 def _pose(msg: WingTarget) -> tuple[float, float, float, float]:
     return (msg.span_pct, msg.x3, msg.y3, msg.theta3)
+
+
+def _stamp(msg: WingTarget | JointState) -> tuple[int, int]:
+    return (msg.header.stamp.sec, msg.header.stamp.nanosec)
 
 
 def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path):
@@ -37,8 +42,11 @@ def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path):
     finally:
         sup.stop_all(5.0)
     with Bag(bag) as b:
-        recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): _pose(m)
-                    for _topic, _t, m in b.decoded(["/wing/measured"])}
+        recorded = {_stamp(m): _pose(m) for _topic, _t, m in b.decoded(["/wing/measured"])}
+        states = {_stamp(m) for _topic, _t, m in b.decoded(["/joints/state"])}
+    # The recorder subscribes topic by topic, so a few tip poses at the start (or end) come from joint
+    # states it did not record; only the poses whose source state is in the bag can be replayed.
+    recorded = {k: v for k, v in recorded.items() if k in states}
     assert len(recorded) > 200
 
     # A fresh IK node on a domain of its own, fed only by the player.
@@ -48,8 +56,8 @@ def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path):
     rclpy.init(domain_id=domain)
     node = Node("replay_listener")
     replayed: dict[tuple[int, int], tuple[float, float, float, float]] = {}
-    sub = node.create_subscription(WingTarget, "/wing/measured", lambda m: replayed.__setitem__(
-        (m.header.stamp.sec, m.header.stamp.nanosec), _pose(m)), 1000)
+    sub = node.create_subscription(WingTarget, "/wing/measured",
+                                   lambda m: replayed.__setitem__(_stamp(m), _pose(m)), 1000)
     try:
         replay.start(NodeSpec("inverse_kinematics", "inverse_kinematics"), CONFIG)
         end = time.monotonic() + 15.0  # the IK's output must reach us before the first replayed input
