@@ -148,9 +148,14 @@ class Supervisor:
         """SIGINT one child's process group; SIGKILL it if it is not gone within ``timeout`` s."""
         return self._stop([child], timeout)[0]
 
-    def stop_all(self, timeout: float = 5.0) -> list[int]:
-        """Stop every child (in reverse start order), all within ``timeout`` s in total."""
-        codes = self._stop(list(reversed(self.children)), timeout)
+    def stop_all(self, timeout: float = 5.0) -> dict[str, int]:
+        """Stop every child (in reverse start order), all within ``timeout`` s in total.
+
+        Returns each node's exit code by node name, in stop order; ``-signal.SIGKILL`` marks a node that
+        had to be killed.
+        """
+        children = list(reversed(self.children))
+        codes = dict(zip((c.spec.name for c in children), self._stop(children, timeout), strict=True))
         self.children.clear()
         self._overlays.cleanup()
         return codes

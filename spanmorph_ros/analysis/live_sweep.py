@@ -127,8 +127,7 @@ def run_live_sweep(joints: Sequence[str], options: SweepOptions, out: Path, conf
                                    lambda done, _n, base=i * per_joint: progress(base + done,
                                                                                  len(joints) * per_joint))
         finally:
-            names = [c.spec.name for c in reversed(sup.children)]
-            codes = dict(zip(names, sup.stop_all(timeout=live.stop_timeout), strict=True))
+            codes = sup.stop_all(timeout=live.stop_timeout)
         recorder = codes.get("recorder")
         if recorder != 0:
             raise LiveSweepError(f"the recorder exited with code {recorder}; {bags[joint]} may be incomplete "

@@ -20,6 +20,8 @@ from spanmorph_ros.graph import DISCOVERY_ENV, NodeSpec, Supervisor, default_con
 
 UP_TIMEOUT = 20.0
 """Seconds to wait for every node to join the graph [s]."""
+STOP_TIMEOUT = 5.0
+"""Seconds from SIGINT until the nodes still running are SIGKILLed [s]."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -136,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"[bringup] params {', '.join(map(str, files))}; {DISCOVERY_ENV}={sup.env[DISCOVERY_ENV]}",
           flush=True)
     failed = False
+    reported: set[str] = set()  # nodes whose exit was already printed
     try:
         for spec in specs:
             sup.start(spec, files, node_params(spec, args, overrides))
@@ -148,7 +151,6 @@ def run(args: argparse.Namespace) -> int:
             return 1
         print("[bringup] all nodes up; Ctrl-C stops the graph", flush=True)
         t_end = None if args.duration is None else time.monotonic() + args.duration
-        reported: set[str] = set()
         while t_end is None or time.monotonic() < t_end:
             time.sleep(0.2)
             for child in sup.dead():
@@ -161,6 +163,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     finally:
         t0 = time.monotonic()
-        codes = sup.stop_all(timeout=5.0)
+        codes = sup.stop_all(timeout=STOP_TIMEOUT)
+        for name, code in codes.items():
+            if code != 0 and name not in reported:
+                why = f"still running {STOP_TIMEOUT:.0f} s after SIGINT: killed" if code == -signal.SIGKILL \
+                    else f"stopped with code {code}"
+                print(f"[bringup] /{name} {why}", file=sys.stderr, flush=True)
         if not failed:
             print(f"[bringup] stopped {len(codes)} nodes in {time.monotonic() - t0:.1f} s", flush=True)

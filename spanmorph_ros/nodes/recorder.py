@@ -11,22 +11,19 @@ Throughput: a message callback writes the message and then takes what else is qu
 subscription (up to ``BATCH``), directly as the executor would, which avoids most of the
 executor's per-message cost.
 
-Shutdown: SIGINT/SIGTERM never interrupt a write (the interrupt is deferred to the end of the
-write); the messages received before the stop and still queued are written (taken straight from
-the subscriptions, as the executor takes them); the bag is closed and the per-topic counts are
-logged. Parameters are those of :class:`~spanmorph_ros.recording.options.RecordOptions`, read at
-start.
+Shutdown: SIGINT/SIGTERM only set the runner's stop flag, so they never interrupt a write; the
+messages received before the stop and still queued are written (taken straight from the
+subscriptions, as the executor takes them); the bag is closed and the per-topic counts are logged.
+Parameters are those of :class:`~spanmorph_ros.recording.options.RecordOptions`, read at start.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-import signal
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from rclpy.node import Node
@@ -68,30 +65,10 @@ class Recorder(Node):
             raise ConfigError("output", str(exc)) from None
         self._subs: dict[str, tuple[int, Any]] = {}
         self._skipped: set[str] = set()
-        self._writing = False
-        self._stop = False
-        signal.signal(signal.SIGINT, self._on_signal)
-        signal.signal(signal.SIGTERM, self._on_signal)
-        self._timers = [self.create_timer(opts.discovery_period, lambda: self._guarded(self._discover)),
-                        self.create_timer(opts.flush_period, lambda: self._guarded(self.writer.flush))]
+        self._timers = [self.create_timer(opts.discovery_period, self._discover),
+                        self.create_timer(opts.flush_period, self.writer.flush)]
         self.get_logger().info(f"recording to {self.path}")
-        self._guarded(self._discover)
-
-    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
-        if self._writing:
-            self._stop = True
-            return
-        raise KeyboardInterrupt
-
-    def _guarded(self, action: Callable[..., None], *args: Any) -> None:
-        """Run ``action`` with SIGINT/SIGTERM deferred until it has returned."""
-        self._writing = True
-        try:
-            action(*args)
-        finally:
-            self._writing = False
-        if self._stop:
-            raise KeyboardInterrupt
+        self._discover()
 
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
@@ -138,7 +115,7 @@ class Recorder(Node):
         self._take(topic_id, sub, BATCH)
 
     def _callback(self, name: str) -> Callable[[bytes, dict[str, Any]], None]:
-        return lambda raw, info: self._guarded(self._record, name, raw, info)
+        return lambda raw, info: self._record(name, raw, info)
 
     def _drain(self, cutoff: int) -> None:
         """Write the queued messages received up to ``cutoff`` [ns since the epoch]."""

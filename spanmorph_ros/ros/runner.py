@@ -5,10 +5,15 @@ the flag is set. Nothing is ever raised from a signal handler into rclpy's nativ
 ROS context is still alive afterwards, so a node's ``shutdown()`` hook can still publish (a joint
 PID sends the 5 V centre, a recorder closes its bag) before the context goes down. A context shut
 down from outside ends the spin with ``ExternalShutdownException``, which is a clean exit too.
+
+Teardown is bounded: a node still tearing down :data:`SHUTDOWN_GRACE` s after the stop (a DDS
+participant that does not go away, say) prints every thread's Python stack to stderr and exits with
+code 1, well inside the 5 s after which a supervisor SIGKILLs it, and its log says where it hung.
 """
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import sys
@@ -28,6 +33,8 @@ DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 
 SPIN_SLICE = 0.05
 """Longest time between two looks at the stop flag [s]: bounds the reaction to SIGINT/SIGTERM."""
+SHUTDOWN_GRACE = 3.0
+"""Longest teardown (shutdown hook, node, executor, context, interpreter exit) before exit 1 [s]."""
 
 
 class _StopFlag:
@@ -73,6 +80,7 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        faulthandler.dump_traceback_later(SHUTDOWN_GRACE, exit=True)  # left armed until the process ends
         if node is not None:
             hook = getattr(node, "shutdown", None)
             if callable(hook):

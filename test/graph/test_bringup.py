@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 import signal
 import subprocess
@@ -9,6 +11,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+import pytest
 
 from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.recording.verify import verify
@@ -42,6 +46,7 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
                              "--bag", str(bag)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, text=True)
     lines: list[str] = []
+    pids: list[int] = []
     try:
         assert _read_until(proc, r"all nodes up", 40.0, lines), "\n".join(lines)
         pids = [int(m.group(1)) for line in lines if (m := re.search(r"up: /\w+ \(pid (\d+)\)", line))]
@@ -57,13 +62,19 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
             time.sleep(0.1)
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        code = proc.wait(timeout=10.0)
-        assert time.monotonic() - t0 <= 5.0
+        try:
+            code = proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail("bringup still running 10 s after SIGINT:\n" + "\n".join(lines[-12:]))
+        assert time.monotonic() - t0 <= 5.0, "\n".join(lines[-12:])
         assert code == 0
         assert not [p for p in pids if _alive(p)]
     finally:
         if proc.poll() is None:
             proc.kill()
+        for pid in filter(_alive, pids):  # each node leads its own process group; leave none behind
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)
     report = verify(bag)
     assert not report.problems, report.problems
     counts = {name: info.count for name, info in Bag(bag).topics.items()}

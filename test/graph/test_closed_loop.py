@@ -128,7 +128,8 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
         children["potentiometer_publisher"] = sup.start(pot.spec, CONFIG)
     # Control resumes on its own, with no other restart.
     assert g.spin_until(lambda: g.settled(60.0, t_restart), SETTLE + 5.0)
-    assert any(t > t_restart and "joint_pid_shoulder" in n for t, n in g.oks)
+    # The listener takes one callback per spin, so the status may still be queued behind the spans.
+    assert g.spin_until(lambda: any(t > t_restart and "joint_pid_shoulder" in n for t, n in g.oks), 2.0)
 
 
 def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):

@@ -1,5 +1,9 @@
-"""The ROS glue: parameters declared from core specs, run-time validation, diagnostics."""
+"""The ROS glue: parameters declared from core specs, run-time validation, the node runner."""
 
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import dataclass
 
 import pytest
@@ -9,6 +13,7 @@ from rclpy.parameter import Parameter
 
 from spanmorph_ros.core.config import param
 from spanmorph_ros.ros.params import bind
+from spanmorph_ros.ros.runner import SHUTDOWN_GRACE
 
 
 @dataclass(frozen=True)
@@ -51,3 +56,36 @@ def test_float_parameter_accepts_an_integer_value(node):
     assert node.set_parameters([Parameter("pid.kp", value=3)])[0].successful
     assert binding.value.kp == 3.0 and isinstance(binding.value.kp, float)
     assert not node.set_parameters([Parameter("pid.kp", value="high")])[0].successful
+
+
+STUCK_NODE = """
+import sys, time
+from rclpy.node import Node
+from spanmorph_ros.ros.runner import run
+
+class Stuck(Node):
+    def __init__(self):
+        super().__init__("stuck_in_teardown")
+        print("up", flush=True)
+
+    def shutdown(self):
+        time.sleep(60)
+
+sys.exit(run(Stuck))
+"""
+
+
+def test_a_node_stuck_in_teardown_prints_where_and_exits_1_before_the_supervisor_kills_it():
+    proc = subprocess.Popen([sys.executable, "-c", STUCK_NODE], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "up\n"
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20.0)
+        elapsed = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 1
+    assert SHUTDOWN_GRACE <= elapsed < 5.0  # 5 s: when Supervisor.stop SIGKILLs
+    assert "Timeout (" in err and "in shutdown" in err, err  # faulthandler's dump, with the hook's frame

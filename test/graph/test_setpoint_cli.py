@@ -53,7 +53,7 @@ def span_command(tmp_path):
     supervisor = Supervisor()
     supervisor.start(NodeSpec("span_command", "span_command"), config)
     yield supervisor
-    assert supervisor.stop_all(timeout=10.0) == [0]
+    assert supervisor.stop_all(timeout=10.0) == {"span_command": 0}
 
 
 def test_value_and_profile_switch_reach_span_command(span_command):

@@ -298,4 +298,4 @@ def test_the_chain_in_real_processes_with_a_params_file(ros, tmp_path):
         assert not supervisor.dead()
     finally:
         codes = supervisor.stop_all(timeout=10.0)
-    assert codes == [0, 0, 0]
+    assert codes == {"inverse_kinematics": 0, "avian_mapping": 0, "span_command": 0}
