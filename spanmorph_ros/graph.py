@@ -6,7 +6,8 @@ which parameters). ``spanmorph bringup`` starts them with :class:`Supervisor`, t
 actions on a ROS install, so the two can never disagree.
 
 Every child runs ``python -m spanmorph_ros.nodes.<module> --ros-args ...`` in its own process
-group. Stopping sends SIGINT to every group, waits, then SIGKILLs what is left: no orphans.
+group. Stopping sends SIGINT to every group, waits, then SIGKILLs what is left (after a SIGUSR1,
+on which the node prints its Python stacks): no orphans.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DEFAULT_DISCOVERY = "LOCALHOST"
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = "rig_6bar_20_10.yaml"
+STACK_DUMP_WAIT = 0.2
+"""Time a node that did not stop gets to print its stacks (SIGUSR1) before it is SIGKILLed [s]."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +176,11 @@ class Supervisor:
             try:
                 codes.append(c.proc.wait(max(0.0, deadline - time.monotonic())))
             except subprocess.TimeoutExpired:
+                try:  # a node's runner prints every thread's stack on SIGUSR1: its log says where it hung
+                    os.kill(c.proc.pid, signal.SIGUSR1)
+                    time.sleep(STACK_DUMP_WAIT)
+                except ProcessLookupError:
+                    pass
                 try:
                     os.killpg(c.proc.pid, signal.SIGKILL)
                 except ProcessLookupError:

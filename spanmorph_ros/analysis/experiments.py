@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -90,7 +91,10 @@ def run_many(params: PlantParams, specs: Sequence[SineSpec], workers: int = 2,
             if progress:
                 progress(i + 1, len(jobs))
         return out
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # Not fork: a process with DDS threads (a test, a node) must not be forked; a worker could inherit
+    # a lock one of those threads held.
+    context = multiprocessing.get_context("forkserver")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         futures = [pool.submit(_run_one, job) for job in jobs]
         for i, f in enumerate(as_completed(futures)):
             f.result()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
@@ -30,38 +30,53 @@ from spanmorph_ros.graph import Supervisor, default_config, rig_graph
 SPAN_TOL = 1.0
 SETTLE = 8.0
 CONFIG = default_config()
+ERROR = DiagnosticStatus.ERROR[0]
+
+
+def _seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
 
 
 class Listener:
-    """An in-process node recording what the graph publishes, with receive times."""
+    """An in-process node recording what the graph publishes, with receive times.
+
+    Receive times order what this node saw; latencies inside the graph are taken from header stamps,
+    because this node handles one callback per spin and may lag behind the graph.
+    """
 
     def __init__(self) -> None:
         self.node = Node("closed_loop_test")
         self.span: deque[tuple[float, float]] = deque(maxlen=2000)
-        self.valves: dict[str, deque[tuple[float, float]]] = {j: deque(maxlen=2000)
-                                                               for j in ("shoulder", "elbow")}
-        self.state_t = 0.0
+        self.valves: dict[str, deque[tuple[float, float, float]]] = {j: deque(maxlen=2000)
+                                                                      for j in ("shoulder", "elbow")}
+        self.state_t = 0.0  # receive time of the latest /joints/state
+        self.state_stamp = 0.0  # its header stamp [s]
         self.pid: deque[tuple[float, float, float]] = deque(maxlen=4000)
-        self.errors: deque[tuple[float, str]] = deque(maxlen=200)
-        self.oks: deque[tuple[float, str]] = deque(maxlen=2000)
+        self.statuses: deque[tuple[float, str, int, str]] = deque(maxlen=4000)  # (rx, name, level, message)
         n = self.node
         n.create_subscription(WingTarget, "/wing/measured",
                               lambda m: self.span.append((time.monotonic(), m.span_pct)), 50)
-        n.create_subscription(JointState, "/joints/state",
-                              lambda m: setattr(self, "state_t", time.monotonic()), 50)
+        n.create_subscription(JointState, "/joints/state", self._state, 50)
         for j in self.valves:
-            n.create_subscription(ValveCommand, f"/valve/{j}/command",
-                                  lambda m, j=j: self.valves[j].append((time.monotonic(), m.volts)), 50)
+            n.create_subscription(ValveCommand, f"/valve/{j}/command", lambda m, j=j: self.valves[j].append(
+                (time.monotonic(), m.volts, _seconds(m.header.stamp))), 50)
         n.create_subscription(PidState, "/pid/shoulder/state",
                               lambda m: self.pid.append((time.monotonic(), m.output, m.error)), 50)
         n.create_subscription(DiagnosticArray, "/diagnostics", self._diag, 50)
         self.setpoint = n.create_publisher(Float64, "/span/setpoint", 10)
         self.params = n.create_client(SetParameters, "/joint_pid_shoulder/set_parameters")
 
+    def _state(self, msg: JointState) -> None:
+        self.state_t, self.state_stamp = time.monotonic(), _seconds(msg.header.stamp)
+
     def _diag(self, msg: DiagnosticArray) -> None:
         now = time.monotonic()
-        for s in msg.status:
-            (self.errors if s.level == b"\x02" else self.oks).append((now, s.name))
+        self.statuses.extend((now, s.name, s.level[0], s.message) for s in msg.status)
+
+    def reported(self, node: str, since: float, error: bool) -> bool:
+        """True once ``node`` has published an ERROR (or, with ``error=False``, a non-ERROR) status."""
+        return any(t > since and node in name and (level == ERROR) == error
+                   for t, name, level, _ in self.statuses)
 
     def spin_until(self, predicate, timeout: float) -> bool:
         end = time.monotonic() + timeout
@@ -118,10 +133,11 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     try:
         centred = lambda: all(q and q[-1][1] == 5.0 and q[-1][0] > g.state_t for q in g.valves.values())
         assert g.spin_until(centred, 2.0), "valves were not centred after the feedback stopped"
-        t_last_feedback = g.state_t
-        t_centre = max(min(t for t, v in q if t > t_last_feedback and v == 5.0) for q in g.valves.values())
-        assert t_centre - t_last_feedback <= 0.2
-        assert g.spin_until(lambda: any(t > t_last_feedback and "joint_pid" in n for t, n in g.errors), 1.0)
+        t_last_feedback, last_stamp = g.state_t, g.state_stamp
+        centre_stamp = max(min(stamp for _, v, stamp in q if stamp > last_stamp and v == 5.0)
+                           for q in g.valves.values())
+        assert centre_stamp - last_stamp <= 0.2
+        assert g.spin_until(lambda: g.reported("joint_pid", t_last_feedback, error=True), 1.0)
     finally:
         # Restart the potentiometer publisher (also if the checks failed, for the next test).
         t_restart = time.monotonic()
@@ -129,7 +145,9 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     # Control resumes on its own, with no other restart.
     assert g.spin_until(lambda: g.settled(60.0, t_restart), SETTLE + 5.0)
     # The listener takes one callback per spin, so the status may still be queued behind the spans.
-    assert g.spin_until(lambda: any(t > t_restart and "joint_pid_shoulder" in n for t, n in g.oks), 2.0)
+    assert g.spin_until(lambda: g.reported("joint_pid_shoulder", t_restart, error=False), 2.0), [
+        (round(t - t_restart, 2), level, message) for t, name, level, message in g.statuses
+        if "joint_pid_shoulder" in name and t > t_restart - 1.0]
 
 
 def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):

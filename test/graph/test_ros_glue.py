@@ -65,18 +65,24 @@ from spanmorph_ros.ros.runner import run
 
 class Stuck(Node):
     def __init__(self):
-        super().__init__("stuck_in_teardown")
+        super().__init__("stuck")
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
         print("up", flush=True)
+        if sys.argv[1] == "callback":
+            time.sleep(60)
 
     def shutdown(self):
         time.sleep(60)
 
-sys.exit(run(Stuck))
+sys.exit(run(Stuck, sys.argv[:1]))
 """
 
 
-def test_a_node_stuck_in_teardown_prints_where_and_exits_1_before_the_supervisor_kills_it():
-    proc = subprocess.Popen([sys.executable, "-c", STUCK_NODE], stdin=subprocess.DEVNULL,
+@pytest.mark.parametrize("where", ["callback", "teardown"])
+def test_a_stuck_node_prints_where_and_exits_1_before_the_supervisor_kills_it(where):
+    proc = subprocess.Popen([sys.executable, "-c", STUCK_NODE, where], stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline() == "up\n"
@@ -88,4 +94,5 @@ def test_a_node_stuck_in_teardown_prints_where_and_exits_1_before_the_supervisor
         proc.kill()
     assert proc.returncode == 1
     assert SHUTDOWN_GRACE <= elapsed < 5.0  # 5 s: when Supervisor.stop SIGKILLs
-    assert "Timeout (" in err and "in shutdown" in err, err  # faulthandler's dump, with the hook's frame
+    frame = {"callback": "in tick", "teardown": "in shutdown"}[where]
+    assert "Timeout (" in err and frame in err, err  # faulthandler's dump names the stuck frame
