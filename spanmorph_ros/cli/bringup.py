@@ -145,19 +145,25 @@ def run(args: argparse.Namespace) -> int:
             if spec.module == "recorder":
                 print(f"[bringup] recording to {Path(spec.params['output']).resolve()}", flush=True)
         missing = wait_up(sup, [s.name for s in specs], UP_TIMEOUT)
-        if missing:
-            print(f"[bringup] not up after {UP_TIMEOUT:.0f} s: {', '.join(missing)}", file=sys.stderr)
+        exited = [c.spec.name for c in sup.dead()]
+        reported.update(exited)  # wait_up printed their exit
+        if missing or exited:
+            why = [f"not up after {UP_TIMEOUT:.0f} s: {', '.join(missing)}"] if missing else []
+            why += [f"exited while starting: {', '.join(exited)}"] if exited else []
+            print(f"[bringup] {'; '.join(why)}; stopping the graph", file=sys.stderr, flush=True)
             failed = True
             return 1
         print("[bringup] all nodes up; Ctrl-C stops the graph", flush=True)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while t_end is None or time.monotonic() < t_end:
             time.sleep(0.2)
-            for child in sup.dead():
-                if child.spec.name not in reported:
-                    reported.add(child.spec.name)
-                    print(f"[bringup] exited: /{child.spec.name} with code {child.proc.returncode}",
-                          flush=True)
+            exited = [c for c in sup.dead() if c.spec.name not in reported]
+            for child in exited:
+                reported.add(child.spec.name)
+                print(f"[bringup] exited: /{child.spec.name} with code {child.proc.returncode}; "
+                      "stopping the graph", flush=True)
+            if exited:  # the graph is incomplete: stop it, as a launch file's on_exit=Shutdown would
+                return 1
         return 0
     except KeyboardInterrupt:
         return 0

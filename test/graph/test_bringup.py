@@ -80,3 +80,16 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
     counts = {name: info.count for name, info in Bag(bag).topics.items()}
     for topic in wanted:
         assert counts.get(topic, 0) > 50, (topic, sorted(counts.items()))
+
+
+def test_a_node_that_fails_to_start_fails_the_bringup_and_stops_the_rest():
+    out = subprocess.run([sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--sim",
+                          "--set", "joint_pid_shoulder:pid.kp:=-1", "--duration", "60"],
+                         capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=30)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "pid.kp: -1.0 is out of range" in out.stderr
+    # It may exit before or after the others are seen up: either way it is named once, with its code.
+    named = r"(?:failed: /joint_pid_shoulder exited|exited: /joint_pid_shoulder) with code 2"
+    exits = re.findall(named, out.stdout)
+    assert len(exits) == 1, out.stdout
+    assert "stopping the graph" in out.stdout + out.stderr
