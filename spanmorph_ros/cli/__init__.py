@@ -3,13 +3,16 @@
 Each subcommand module defines ``register(subparsers)`` which adds its parser and sets
 ``func`` (taking the parsed namespace, returning an exit code). Modules are imported
 lazily by name so that ``spanmorph map`` never pays for rclpy or matplotlib imports.
-Exit codes: 0 success, 1 runtime failure, 2 bad input (argparse convention).
+Exit codes: 0 success, 1 runtime failure, 2 bad input (argparse convention), 130 interrupted.
+SIGINT and SIGTERM both interrupt (KeyboardInterrupt), also in a process started with SIGINT ignored,
+as a background job is.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -32,7 +35,10 @@ class UsageError(Exception):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``spanmorph`` console script."""
+    """Entry point of the ``spanmorph`` console script (``argv`` given: called as a function)."""
+    if argv is None:  # the process is ours: Ctrl-C, `kill -INT` and `kill -TERM` all stop it cleanly
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(
         prog="spanmorph", description="Span-wise morphing wing rig: tools, experiments and bring-up."

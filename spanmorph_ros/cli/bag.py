@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -124,7 +123,6 @@ def _play_bag(bag: Bag, options: PlayOptions) -> int:
 
     os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
     rclpy.init(args=[sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # like Ctrl-C: the terminal is restored
     node = Node("spanmorph_player")
     try:
         player = Player(node, bag, options)

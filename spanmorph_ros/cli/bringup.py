@@ -114,10 +114,6 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float) -> list[str]:
     return missing
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     """Start the graph, supervise it, stop it cleanly."""
     config = (args.config or default_config()).resolve()
@@ -134,7 +130,6 @@ def run(args: argparse.Namespace) -> int:
     if args.discovery_range:
         env[DISCOVERY_ENV] = args.discovery_range
     sup = Supervisor(env, args.log_dir)
-    signal.signal(signal.SIGTERM, _interrupt)
     print(f"[bringup] params {', '.join(map(str, files))}; {DISCOVERY_ENV}={sup.env[DISCOVERY_ENV]}",
           flush=True)
     failed = False

@@ -24,7 +24,6 @@ import dataclasses
 import json
 import os
 import select
-import signal
 import sys
 import time
 from pathlib import Path
@@ -122,10 +121,6 @@ def apply_line_fault(faults: Any, spec: FaultSpec) -> Any:
         raise UsageError(f"fault {spec.name}: {exc.problem}") from None
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the emulator until interrupted."""
     from spanmorph_ros.core.plant.rig import Rig
@@ -159,7 +154,6 @@ def run(args: argparse.Namespace) -> int:
                   flush=True)
 
     emulator = Emulator(rig, params, faults, args.link, report)
-    signal.signal(signal.SIGTERM, _interrupt)
     try:
         emulator.start()
     except OSError as exc:  # e.g. --link in a folder that does not exist

@@ -42,9 +42,11 @@ def _read_until(proc: subprocess.Popen, pattern: str, timeout: float, lines: lis
 
 def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
     bag = tmp_path / "bag"
+    # Started with SIGINT ignored, as a background job is: bringup must still stop on it.
     proc = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--sim", "--record",
                              "--bag", str(bag)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, text=True)
+                            stdin=subprocess.DEVNULL, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     lines: list[str] = []
     pids: list[int] = []
     try:
