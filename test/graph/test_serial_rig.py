@@ -151,7 +151,12 @@ class Probe:
         def settled() -> bool:
             recent = self.measured[start:][-SETTLED_SAMPLES:]
             return len(recent) == SETTLED_SAMPLES and all(abs(m - span) <= TOLERANCE for m in recent)
-        self.spin_until(settled, SETTLE, f"span settled at {span} +- {TOLERANCE} %")
+        try:
+            self.spin_until(settled, SETTLE, f"span settled at {span} +- {TOLERANCE} %")
+        except AssertionError as exc:
+            recent = [round(m, 2) for m in self.measured[start:][-SETTLED_SAMPLES:]]
+            raise AssertionError(f"{exc}: {len(self.measured) - start} samples since the command, "
+                                 f"the last {recent}") from None
         return self.measured[-1]
 
     def close(self) -> None:
