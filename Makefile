@@ -23,7 +23,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 
 MSG_SRC := msg_defs/CMakeLists.txt msg_defs/package.xml $(wildcard msg_defs/msg/*.msg)
 
-.PHONY: setup test lint demo bench clean distclean
+.PHONY: setup test lint colcon demo bench clean distclean
 
 setup: $(VENV)/.stamp-package
 
@@ -62,8 +62,14 @@ $(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg package.xml
 lint: setup
 	$(PY) -m ruff check .
 
+# TESTS selects what `make test` runs (default: the whole suite), e.g. TESTS="test/unit".
+TESTS ?= test
 test: setup lint
-	$(PY) -m pytest test
+	$(PY) -m pytest $(TESTS)
+
+# The colcon build of both packages against this venv's ROS, as the README's colcon section says.
+colcon: setup
+	bash .ci/colcon.sh $(VENV)
 
 # The closed-loop demo: the simulated 6 bar rig tracks the paper's sine span input (Fig 15 style)
 # for DEMO_SECONDS, recorded to bags/demo_<UTC time>/, then the Fig 15 stage plot beside the bag

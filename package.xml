@@ -24,8 +24,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-control-pip</exec_depend>
+  <!-- pip's mcap-ros2-support brings mcap, and mcap brings zstandard and lz4 (no rosdep keys of their own). -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <exec_depend>python-control-pip</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 
