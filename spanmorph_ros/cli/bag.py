@@ -18,7 +18,7 @@ from spanmorph_ros.cli import UsageError
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.recording.errors import BagError
 from spanmorph_ros.recording.options import PlayOptions
-from spanmorph_ros.recording.reader import Bag, format_info, info
+from spanmorph_ros.recording.reader import RATE_RULE, Bag, format_info, info
 from spanmorph_ros.recording.recover import recover
 from spanmorph_ros.recording.verify import verify
 
@@ -29,7 +29,10 @@ def register(subparsers: Any) -> None:
                                    description=__doc__.splitlines()[0])
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
 
-    p = actions.add_parser("info", help="files, size, duration, start/end, messages, per-topic counts/rates")
+    p = actions.add_parser("info", help="files, size, distro, duration, messages, per-topic counts/rates",
+                           description="Files, size, ROS distribution, duration, start and end (UTC), "
+                                       "messages, and per topic its type, message count and rate. "
+                                       f"{RATE_RULE}.")
     p.add_argument("path", type=Path, metavar="PATH")
     p.set_defaults(func=_info)
 

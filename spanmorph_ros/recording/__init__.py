@@ -1,7 +1,7 @@
 """Recording, replay, inspection and recovery of rosbag2 bags (MCAP storage).
 
-Pure-Python modules (no rclpy): :mod:`.errors`, :mod:`.typestore`, :mod:`.options`, :mod:`.qos`,
-:mod:`.writer`, :mod:`.reader`, :mod:`.verify`, :mod:`.recover`, :mod:`.schedule`.
+Pure-Python modules (no rclpy): :mod:`.errors`, :mod:`.distro`, :mod:`.typestore`, :mod:`.options`,
+:mod:`.qos`, :mod:`.writer`, :mod:`.reader`, :mod:`.verify`, :mod:`.recover`, :mod:`.schedule`.
 ROS-facing modules: :mod:`.ros` (QoS and message-class adapters) and :mod:`.player`; the recorder
 node itself is :mod:`spanmorph_ros.nodes.recorder`. See docs/recording.md.
 """

@@ -44,6 +44,5 @@ def qos_dicts(profiles: Sequence[Qos]) -> list[dict[str, object]]:
 
 
 def qos_yaml(profiles: Sequence[Qos]) -> str:
-    """The profiles as the ``offered_qos_profiles`` string of an MCAP channel (rosbag2 v9)."""
-    return yaml.safe_dump(qos_dicts(profiles), default_flow_style=False, sort_keys=False).strip() \
-        if profiles else ""
+    """The profiles as the ``offered_qos_profiles`` string of an MCAP channel (rosbag2 v9; ``[]`` if none)."""
+    return yaml.safe_dump(qos_dicts(profiles), default_flow_style=False, sort_keys=False).strip()

@@ -15,17 +15,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
 from spanmorph_ros.recording.errors import BagFormatError, BagNotFoundError, UnknownTopicError
 from spanmorph_ros.recording.typestore import MessageTypes, default_types
-from spanmorph_ros.recording.writer import METADATA
+from spanmorph_ros.recording.writer import MCAP_METADATA, METADATA
 
 T = TypeVar("T")
 RECOVER_HINT = "run `spanmorph bag recover PATH` if a recording was killed"
-_DAMAGE = (ReaderError, OSError, ValueError, KeyError, IndexError, struct.error, EOFError)
+_DAMAGE = (ReaderError, McapError, yaml.YAMLError, OSError, ValueError, KeyError, IndexError, struct.error,
+           EOFError)
 
 
 def resolve(path: str | Path) -> Path:
@@ -48,6 +52,15 @@ def _guard(path: Path, action: Callable[[], T]) -> T:
         return action()
     except _DAMAGE as exc:
         raise BagFormatError(f"{path}: unreadable bag: {exc}".rstrip(".") + f" ({RECOVER_HINT})") from None
+
+
+def _mcap_distro(path: Path) -> str:
+    with open(path, "rb") as f:
+        records = [m for m in make_reader(f).iter_metadata() if m.name == MCAP_METADATA]
+    if not records:
+        return ""
+    stored = yaml.safe_load(records[-1].metadata.get("serialized_metadata", "")) or {}
+    return str(stored.get("ros_distro") or "")
 
 
 @dataclass(frozen=True)
@@ -95,6 +108,14 @@ class Bag:
         return [Path(s.path) for s in getattr(storage, "storages", [storage])]
 
     @property
+    def ros_distro(self) -> str:
+        """The distribution the bag was recorded with: metadata.yaml's ``ros_distro``, for a lone
+        .mcap file the one in its ``rosbag2`` metadata record; "" if unknown."""
+        if self.path.is_dir():
+            return self._reader.ros_distro or ""
+        return _guard(self.path, lambda: _mcap_distro(self.path))
+
+    @property
     def message_count(self) -> int:
         """Messages in the bag."""
         return self._reader.message_count
@@ -138,21 +159,45 @@ class Bag:
             yield topic, stamp, _guard(self.path, lambda d=data, t=msgtype: self.types.deserialize(d, t))
 
 
+RATE_MIN_MESSAGES = 10
+RATE_MIN_SPAN = 1_000_000_000  # ns
+RATE_MIN_FRACTION = 0.1  # of the bag's duration
+NO_RATE = {"few": f"fewer than {RATE_MIN_MESSAGES} messages",
+           "burst": f"spread over less than {RATE_MIN_SPAN * 1e-9:g} s or {RATE_MIN_FRACTION:.0%} of the bag"}
+"""Why a topic has no rate, by the reason ``bag info`` prints."""
+RATE_RULE = (f"A topic's rate is (messages - 1) / (last - first log time), shown when it has at least "
+             f"{RATE_MIN_MESSAGES} messages spread over at least {RATE_MIN_SPAN * 1e-9:g} s and "
+             f"{RATE_MIN_FRACTION:.0%} of the bag, else '-' and why: "
+             + ", ".join(f"{k} ({v})" for k, v in NO_RATE.items()))
+
+
+def message_rate(count: int, first: int, last: int, bag_span: int) -> tuple[float | None, str]:
+    """A topic's mean message rate [Hz] by :data:`RATE_RULE`, or None and the :data:`NO_RATE` key.
+
+    Args:
+        count: messages on the topic.
+        first, last: log times of its first and last message [ns].
+        bag_span: time from the bag's first to its last message [ns].
+    """
+    if count < RATE_MIN_MESSAGES:
+        return None, "few"
+    span = last - first
+    if span < max(RATE_MIN_SPAN, RATE_MIN_FRACTION * bag_span):
+        return None, "burst"
+    return (count - 1) / (span * 1e-9), ""
+
+
 @dataclass(frozen=True)
 class TopicStats:
-    """Per-topic figures of ``bag info``; times in ns, rate in Hz (0 with fewer than 2 messages)."""
+    """Per-topic figures of ``bag info``; times in ns, rate in Hz (see :func:`message_rate`)."""
 
     name: str
     msgtype: str
     count: int
     first: int
     last: int
-
-    @property
-    def rate(self) -> float:
-        """Mean message rate between the first and the last message [Hz]."""
-        span = self.last - self.first
-        return (self.count - 1) / (span * 1e-9) if self.count > 1 and span > 0 else 0.0
+    rate: float | None
+    no_rate: str  # the NO_RATE key when rate is None, else ""
 
 
 @dataclass(frozen=True)
@@ -160,6 +205,7 @@ class BagInfo:
     """What ``spanmorph bag info`` prints."""
 
     path: Path
+    ros_distro: str  # "" if unknown
     files: tuple[tuple[str, int], ...]  # (name, size in bytes)
     start: int  # ns
     end: int  # ns
@@ -178,7 +224,7 @@ class BagInfo:
 
 
 def info(path: str | Path) -> BagInfo:
-    """Read a bag's figures; per-topic rates come from a pass over the message log times."""
+    """Read a bag's figures; per-topic rates (:func:`message_rate`) come from a pass over the log times."""
     with Bag(path) as bag:
         first: dict[str, int] = {}
         last: dict[str, int] = {}
@@ -187,11 +233,14 @@ def info(path: str | Path) -> BagInfo:
             first.setdefault(topic, stamp)
             last[topic] = stamp
             counted[topic] = counted.get(topic, 0) + 1
-        topics = tuple(TopicStats(name, bag.topics[name].msgtype, counted.get(name, 0), first.get(name, 0),
-                                  last.get(name, 0)) for name in sorted(bag.topics))
+        topics = []
+        for name in sorted(bag.topics):
+            n, t0, t1 = counted.get(name, 0), first.get(name, 0), last.get(name, 0)
+            topics.append(TopicStats(name, bag.topics[name].msgtype, n, t0, t1,
+                                     *message_rate(n, t0, t1, bag.end - bag.start)))
         files = bag.storage_files()
-        return BagInfo(bag.path, tuple((f.name, f.stat().st_size) for f in files), bag.start, bag.end,
-                       sum(counted.values()), topics)
+        return BagInfo(bag.path, bag.ros_distro, tuple((f.name, f.stat().st_size) for f in files), bag.start,
+                       bag.end, sum(counted.values()), tuple(topics))
 
 
 def _size(n: float) -> str:
@@ -217,12 +266,17 @@ def format_info(bag: BagInfo) -> str:
         "Files:      " + ", ".join(f"{name} ({_size(size)})" for name, size in bag.files),
         f"Size:       {_size(bag.size)}",
         "Storage:    mcap",
+        f"ROS distro: {bag.ros_distro or '-'}",
         f"Duration:   {bag.duration:.3f} s",
         f"Start:      {_stamp(bag.start) if bag.message_count else '-'}",
         f"End:        {_stamp(bag.end) if bag.message_count else '-'}",
         f"Messages:   {bag.message_count}",
         f"Topics:     {len(bag.topics)}",
     ]
-    lines += [f"  {t.name:<{width}}  {t.msgtype:<{tw}}  {t.count:>8d} msgs  {t.rate:9.2f} Hz"
+    lines += [f"  {t.name:<{width}}  {t.msgtype:<{tw}}  {t.count:>8d} msgs  "
+              + (f"{t.rate:9.2f} Hz" if t.rate is not None else f"{'-':>9} {t.no_rate}")
               for t in bag.topics]
+    missing = [k for k in NO_RATE if any(t.no_rate == k for t in bag.topics)]
+    if missing:
+        lines.append("Rate -:     " + "; ".join(f"{k}: {NO_RATE[k]}" for k in missing))
     return "\n".join(lines)

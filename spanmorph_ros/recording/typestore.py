@@ -1,6 +1,8 @@
-"""Message definitions for bags: rosbags' Kilted typestore, grown on demand from installed .msg files.
+"""Message definitions for bags: rosbags' typestore of the running distribution, grown on demand.
 
-The standard interfaces (std, sensor, geometry, diagnostic, rosgraph, rcl_interfaces ...) come with
+The typestore is the one of :func:`~spanmorph_ros.recording.distro.ros_distro` (Jazzy's on the
+Jazzy wheels, Kilted's on Kilted; Jazzy's when rosbags has none for the distribution). The standard
+interfaces (std, sensor, geometry, diagnostic, rosgraph, rcl_interfaces ...) come with
 rosbags. Any other type ``pkg/msg/Name`` (spanmorph_msgs first of all) is parsed from
 ``<prefix>/share/pkg/msg/Name.msg`` under each ``AMENT_PREFIX_PATH`` entry and the interpreter
 prefix, together with the types it depends on. spanmorph_msgs falls back to the repository's
@@ -20,6 +22,7 @@ from typing import Any
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
 
+from spanmorph_ros.recording.distro import ros_distro
 from spanmorph_ros.recording.errors import UnknownTypeError
 
 SPANMORPH_MSGS = "spanmorph_msgs"
@@ -73,11 +76,23 @@ def _nested(desc: tuple[Any, Any]) -> list[str]:
     return []
 
 
-class MessageTypes:
-    """A rosbags typestore that learns unknown types from installed ``.msg`` files."""
+def store_for(distro: str) -> Stores:
+    """rosbags' typestore for ``distro`` (``jazzy`` -> ROS2_JAZZY); ROS2_JAZZY if rosbags has none."""
+    try:
+        return Stores(f"ros2_{distro}")
+    except ValueError:
+        return Stores.ROS2_JAZZY
 
-    def __init__(self) -> None:
-        self.store = get_typestore(Stores.ROS2_KILTED)
+
+class MessageTypes:
+    """A rosbags typestore that learns unknown types from installed ``.msg`` files.
+
+    Args:
+        distro: the distribution whose standard definitions to start from (default: the running one).
+    """
+
+    def __init__(self, distro: str | None = None) -> None:
+        self.store = get_typestore(store_for(ros_distro() if distro is None else distro))
 
     def ensure(self, typename: str) -> None:
         """Make ``typename`` and its dependencies known; raises :class:`UnknownTypeError`."""

@@ -5,7 +5,9 @@ recorder needs what that writer lacks: chunks closed on demand (so a SIGKILL los
 flush period), chunk CRCs, publish times beside log times, a choice of zstd/lz4/no compression and
 file splitting. The layout is rosbag2's: profile ``ros2``, schemas ``ros2msg`` with dependencies,
 messages ``cdr``, channel metadata ``offered_qos_profiles`` and ``topic_type_hash``, files named
-``<folder>_<i>.mcap``, and a metadata.yaml that rosbags and ``ros2 bag info`` read.
+``<folder>_<i>.mcap``, a metadata.yaml that rosbags and ``ros2 bag info`` read, and in each file
+a ``rosbag2`` metadata record holding the same metadata (``serialized_metadata``), written when
+the file is opened and again when it is finished, as Jazzy's rosbag2 MCAP plugin does.
 Timestamps are integers in ns since the Unix epoch.
 """
 
@@ -21,12 +23,18 @@ import yaml
 from mcap.writer import CompressionType, Writer
 from rosbags.interfaces import Qos
 
+from spanmorph_ros.recording.distro import ros_distro
 from spanmorph_ros.recording.errors import BagExistsError
 from spanmorph_ros.recording.qos import qos_dicts, qos_yaml
 from spanmorph_ros.recording.typestore import Schema
 
 METADATA = "metadata.yaml"
+METADATA_VERSION = 9
+"""The metadata version rosbag2 writes and reads on Jazzy (``BagMetadata::version`` in
+rosbag2_storage/bag_metadata.hpp, jazzy branch); also the newest rosbags reads."""
+MCAP_METADATA = "rosbag2"  # name of the metadata record; its key is "serialized_metadata"
 LIBRARY = "spanmorph_ros"
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml when there: 5x faster
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -118,8 +126,13 @@ class BagWriter:
         stats = FileStats(name)
         self.files.append(stats)
         self._file = _OpenFile(stats, stream, writer)
+        self._add_mcap_metadata()
         for topic in self.topics:
             self._register(topic)
+
+    def _add_mcap_metadata(self) -> None:
+        assert self._file is not None
+        self._file.mcap.add_metadata(MCAP_METADATA, {"serialized_metadata": _yaml(self._info())})
 
     def _register(self, topic: Topic) -> None:
         file = self._file
@@ -134,6 +147,8 @@ class BagWriter:
     def _close_file(self) -> None:
         if self._file is None:
             return
+        self._file.mcap.flush()
+        self._add_mcap_metadata()
         self._file.mcap.finish()
         self._file.stream.close()
         self._file = None
@@ -194,11 +209,18 @@ class BagWriter:
             out[topic.name] = out.get(topic.name, 0) + n
         return out
 
+    def _info(self) -> dict[str, object]:
+        return bag_information(self.topics, self.counts, self.files, self._custom)
+
     def _write_metadata(self) -> None:
-        text = metadata_yaml(self.topics, self.counts, self.files, self._custom)
+        text = _yaml({"rosbag2_bagfile_information": self._info()})
         tmp = self.path / (METADATA + ".tmp")
         tmp.write_text(text)
         tmp.replace(self.path / METADATA)
+
+
+def _yaml(data: object) -> str:
+    return yaml.dump(data, Dumper=_DUMPER, default_flow_style=False, sort_keys=False)
 
 
 def _span(files: Sequence[FileStats]) -> tuple[int, int]:
@@ -209,12 +231,13 @@ def _span(files: Sequence[FileStats]) -> tuple[int, int]:
     return start, max(f.end for f in used) - start
 
 
-def metadata_yaml(topics: Sequence[Topic], counts: Sequence[int], files: Sequence[FileStats],
-                  custom_data: dict[str, str] | None = None) -> str:
-    """The text of a rosbag2 metadata.yaml (version 9, storage ``mcap``)."""
+def bag_information(topics: Sequence[Topic], counts: Sequence[int], files: Sequence[FileStats],
+                    custom_data: dict[str, str] | None = None) -> dict[str, object]:
+    """rosbag2's ``BagMetadata`` (version :data:`METADATA_VERSION`, storage ``mcap``): the fields
+    and their order as Jazzy's rosbag2_storage/yaml.hpp encodes them."""
     start, duration = _span(files)
-    info = {
-        "version": 9,
+    return {
+        "version": METADATA_VERSION,
         "storage_identifier": "mcap",
         "duration": {"nanoseconds": duration},
         "starting_time": {"nanoseconds_since_epoch": start},
@@ -234,6 +257,5 @@ def metadata_yaml(topics: Sequence[Topic], counts: Sequence[int], files: Sequenc
                    "duration": {"nanoseconds": f.end - f.start},
                    "message_count": f.message_count} for f in files],
         "custom_data": dict(custom_data or {}),
-        "ros_distro": os.environ.get("ROS_DISTRO", "kilted"),
+        "ros_distro": ros_distro(),
     }
-    return yaml.safe_dump({"rosbag2_bagfile_information": info}, default_flow_style=False, sort_keys=False)

@@ -2,6 +2,7 @@
 
 import hashlib
 import math
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 
 from spanmorph_ros.cli import main
+from spanmorph_ros.recording.distro import RCLPY_MAJOR, ros_distro
 from spanmorph_ros.recording.errors import BagExistsError, BagFormatError, UnknownTopicError
 from spanmorph_ros.recording.qos import subscription_qos
 from spanmorph_ros.recording.reader import Bag, format_info, info
@@ -91,17 +93,55 @@ def test_round_trip_with_mcap_ros2_and_rosbags(tmp_path, compression):
     assert verify(path).ok
 
 
-def test_metadata_yaml_is_rosbag2_version_9(tmp_path):
-    path = write_bag(tmp_path / "b", n=100)
+# rosbag2_storage/include/rosbag2_storage/yaml.hpp and src/rosbag2_storage/qos.cpp, jazzy branch:
+# the fields of BagMetadata version 9 in the order Jazzy's rosbag2 encodes them.
+JAZZY_BAG = ["version", "storage_identifier", "duration", "starting_time", "message_count",
+             "topics_with_message_count", "compression_format", "compression_mode", "relative_file_paths",
+             "files", "custom_data", "ros_distro"]
+JAZZY_TOPIC = ["name", "type", "serialization_format", "offered_qos_profiles", "type_description_hash"]
+JAZZY_QOS = ["history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
+             "liveliness_lease_duration", "avoid_ros_namespace_conventions"]
+JAZZY_FILE = ["path", "starting_time", "duration", "message_count"]
+
+
+def test_metadata_has_jazzys_layout_version_and_distro(tmp_path, monkeypatch):
+    monkeypatch.delenv("ROS_DISTRO", raising=False)
+    ros_distro.cache_clear()
+    try:
+        path = write_bag(tmp_path / "b", n=100)
+        expected_distro = RCLPY_MAJOR[int(version("ros-rclpy").split(".")[0])]  # jazzy on the Jazzy venv
+    finally:
+        ros_distro.cache_clear()
     meta = yaml.safe_load((path / METADATA).read_text())["rosbag2_bagfile_information"]
+    assert list(meta) == JAZZY_BAG
     assert (meta["version"], meta["storage_identifier"], meta["message_count"]) == (9, "mcap", 150)
-    assert meta["starting_time"]["nanoseconds_since_epoch"] == T0
-    assert meta["duration"]["nanoseconds"] == 99 * 10_000_000
-    assert meta["relative_file_paths"] == ["b_0.mcap"]
+    assert meta["ros_distro"] == expected_distro
+    assert (meta["compression_format"], meta["compression_mode"]) == ("", "")
+    assert meta["starting_time"] == {"nanoseconds_since_epoch": T0}
+    assert meta["duration"] == {"nanoseconds": 99 * 10_000_000}
+    assert meta["relative_file_paths"] == ["b_0.mcap"] and meta["custom_data"] == {}
+    assert [list(f) for f in meta["files"]] == [JAZZY_FILE] and meta["files"][0]["message_count"] == 150
     topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert [list(t) for t in topics.values()] == [["topic_metadata", "message_count"]] * 2
+    assert all(list(t["topic_metadata"]) == JAZZY_TOPIC for t in topics.values())
     assert topics["/joints/state"]["message_count"] == 100
-    assert topics["/joints/state"]["topic_metadata"]["offered_qos_profiles"][0]["depth"] == 10
+    (qos,) = topics["/joints/state"]["topic_metadata"]["offered_qos_profiles"]  # a YAML list, not a string
+    assert list(qos) == JAZZY_QOS
+    assert (qos["history"], qos["depth"], qos["reliability"], qos["durability"]) == (
+        "keep_last", 10, "reliable", "volatile")
+    assert qos["deadline"] == {"sec": 0, "nsec": 0}
+    assert topics["/wing/target"]["topic_metadata"]["offered_qos_profiles"] == []
     assert topics["/wing/target"]["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
+    with open(path / "b_0.mcap", "rb") as f:
+        reader = make_reader(f)
+        stored = [m.metadata for m in reader.iter_metadata() if m.name == "rosbag2"]
+        channels = {c.topic: c.metadata for c in reader.get_summary().channels.values()}
+    assert len(stored) == 2  # at open and when finished, as Jazzy's MCAP plugin writes them
+    assert yaml.safe_load(stored[-1]["serialized_metadata"]) == meta
+    assert channels["/wing/target"]["offered_qos_profiles"] == "[]"
+    with Reader(path) as r:
+        assert r.ros_distro == expected_distro
+    assert format_info(info(path / "b_0.mcap")).splitlines()[4] == f"ROS distro: {expected_distro}"
 
 
 def test_split_by_duration_and_size(tmp_path):
@@ -135,6 +175,27 @@ def test_info_figures(tmp_path):
     assert i.size == (path / "b_0.mcap").stat().st_size
     text = format_info(i)
     assert "Duration:   3.000 s" in text and "/wing/target" in text and "50.00 Hz" in text
+
+
+def test_info_gives_rates_only_where_they_mean_something(tmp_path, capsys):
+    """A steady 100 Hz topic, 18 /rosout messages in a 30 us burst, one latched message; 30 s."""
+    with BagWriter(tmp_path / "b") as w:
+        steady, burst, latched = (w.add_topic(Topic(name, T.schema(JS)))
+                                  for name in ("/joints/state", "/rosout", "/latched"))
+        w.write(latched, T0 + 5, joint_state(0))
+        for i in range(18):
+            w.write(burst, T0 + 500_000_000 + i * 30_000 // 17, joint_state(i))
+        for i in range(3001):
+            w.write(steady, T0 + i * 10_000_000, joint_state(i))
+    rates = {t.name: (t.count, t.rate, t.no_rate) for t in info(tmp_path / "b").topics}
+    assert rates["/joints/state"] == (3001, pytest.approx(100.0), "")
+    assert rates["/rosout"] == (18, None, "burst") and rates["/latched"] == (1, None, "few")
+    assert main(["bag", "info", str(tmp_path / "b")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-4].endswith("3001 msgs     100.00 Hz") and "/joints/state" in lines[-4]
+    assert lines[-3].endswith("1 msgs          - few") and lines[-2].endswith("18 msgs          - burst")
+    assert lines[-1] == ("Rate -:     few: fewer than 10 messages; "
+                         "burst: spread over less than 1 s or 10% of the bag")
 
 
 def test_bag_decodes_and_rejects_unknown_topics(tmp_path):
@@ -293,7 +354,7 @@ def test_an_empty_bag_reads_as_empty(tmp_path):
         w.add_topic(Topic("/a", T.schema("std_msgs/msg/Float64")))
     i = info(tmp_path / "e")
     assert (i.message_count, i.duration) == (0, 0.0)
-    assert [(t.name, t.count, t.rate) for t in i.topics] == [("/a", 0, 0.0)]
+    assert [(t.name, t.count, t.rate, t.no_rate) for t in i.topics] == [("/a", 0, None, "few")]
     assert verify(tmp_path / "e").ok
 
 

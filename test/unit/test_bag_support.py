@@ -12,17 +12,20 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.typesys import Stores
 
 from spanmorph_ros.core.config import ConfigError, build
+from spanmorph_ros.recording import distro
 from spanmorph_ros.recording.errors import UnknownTypeError
 from spanmorph_ros.recording.options import PlayOptions, RecordOptions, is_hidden, split_names
 from spanmorph_ros.recording.qos import playback_qos, qos_yaml, subscription_qos
+from spanmorph_ros.recording.reader import message_rate
 from spanmorph_ros.recording.schedule import PlaybackClock
 from spanmorph_ros.recording.terminal import Keys
-from spanmorph_ros.recording.typestore import MessageTypes, default_types, find_msg_file
+from spanmorph_ros.recording.typestore import MessageTypes, default_types, find_msg_file, store_for
 
-PURE = ["errors", "typestore", "options", "qos", "writer", "reader", "scan", "verify", "recover", "schedule",
-        "terminal"]
+PURE = ["errors", "distro", "typestore", "options", "qos", "writer", "reader", "scan", "verify", "recover",
+        "schedule", "terminal"]
 
 
 def test_pure_recording_modules_do_not_import_ros():
@@ -44,6 +47,82 @@ def test_spanmorph_schema_carries_dependencies_and_the_installed_hash():
     if installed.is_file():
         hashes = {h["type_name"]: h["hash_string"] for h in json.loads(installed.read_text())["type_hashes"]}
         assert hashes["spanmorph_msgs/msg/RawSample"] == schema.type_hash
+
+
+@pytest.fixture
+def fresh_distro(monkeypatch):
+    """ros_distro() computed anew, with ROS_DISTRO unset; the cache is cleared again afterwards."""
+    monkeypatch.delenv("ROS_DISTRO", raising=False)
+    distro.ros_distro.cache_clear()
+    yield monkeypatch
+    distro.ros_distro.cache_clear()
+
+
+class _Dist:
+    def __init__(self, name: str) -> None:
+        self.metadata = {"Name": name}
+
+
+def _wheels(monkeypatch, names: list[str], rclpy: str | None) -> None:
+    def version(name: str) -> str:
+        if name != "ros-rclpy" or rclpy is None:
+            raise distro.PackageNotFoundError(name)
+        return rclpy
+    monkeypatch.setattr(distro, "distributions", lambda: [_Dist(n) for n in names])
+    monkeypatch.setattr(distro, "version", version)
+
+
+def test_the_installed_wheels_give_the_distro(fresh_distro):
+    major = int(distro.version("ros-rclpy").split(".")[0])
+    assert distro.ros_distro() == distro.RCLPY_MAJOR[major]
+
+
+@pytest.mark.parametrize("names, rclpy, expected", [
+    (["numpy", "ros-jazzy-rclpy", "ros-rclpy"], "7.1.6", "jazzy"),
+    (["ros_kilted_rclpy"], None, "kilted"),
+    (["ros-rclpy"], "9.1.2", "kilted"),
+    (["ros-rclpy"], "7.1.6", "jazzy"),
+    (["ros-jazzy-rclpy", "ros-kilted-rclpy"], "9.1.2", "kilted"),  # two meta-packages: rclpy decides
+    (["ros-rclpy"], "3.3.0", ""),
+    ([], None, ""),
+])
+def test_distro_from_wheels(fresh_distro, names, rclpy, expected):
+    _wheels(fresh_distro, names, rclpy)
+    assert distro.ros_distro() == expected
+
+
+def test_ros_distro_variable_wins(fresh_distro):
+    _wheels(fresh_distro, ["ros-jazzy-rclpy"], "7.1.6")
+    fresh_distro.setenv("ROS_DISTRO", "kilted")
+    assert distro.ros_distro() == "kilted"
+
+
+def test_typestore_follows_the_distro(fresh_distro):
+    assert (store_for("jazzy"), store_for("kilted"), store_for("humble")) == (
+        Stores.ROS2_JAZZY, Stores.ROS2_KILTED, Stores.ROS2_HUMBLE)
+    assert store_for("") == store_for("nosuch") == Stores.ROS2_JAZZY
+    goals = "nav_msgs/msg/Goals"  # new in Kilted
+    assert goals in MessageTypes("kilted").store.fielddefs
+    assert goals not in MessageTypes("jazzy").store.fielddefs
+    for name, known in [("kilted", True), ("jazzy", False)]:
+        fresh_distro.setenv("ROS_DISTRO", name)
+        distro.ros_distro.cache_clear()
+        assert (goals in MessageTypes().store.fielddefs) is known
+
+
+@pytest.mark.parametrize("count, first, last, bag_span, expected", [
+    (3001, 0, 30_000_000_000, 30_000_000_000, (100.0, "")),  # steady 100 Hz
+    (18, 500_000_000, 500_030_000, 30_000_000_000, (None, "burst")),  # 18 messages in 30 us
+    (18, 0, 30_000, 30_000, (None, "burst")),  # the same burst is the whole bag
+    (1, 7, 7, 30_000_000_000, (None, "few")),  # a latched message
+    (9, 0, 8_000_000_000, 30_000_000_000, (None, "few")),
+    (201, 0, 2_000_000_000, 30_000_000_000, (None, "burst")),  # 2 s of a 30 s bag
+    (10, 0, 1_000_000_000, 1_000_000_000, (9.0, "")),  # just enough
+    (31, 0, 3_000_000_000, 30_000_000_000, (10.0, "")),  # 10 % of the bag
+])
+def test_rate_only_where_it_means_something(count, first, last, bag_span, expected):
+    rate, why = message_rate(count, first, last, bag_span)
+    assert (rate if rate is None else pytest.approx(rate), why) == expected
 
 
 def test_types_load_from_a_share_dir_with_their_dependencies(tmp_path, monkeypatch):
@@ -119,7 +198,7 @@ def test_subscription_adapts_to_publishers_like_rosbag2():
     assert subscription_qos([], 5)[2:4] == (R, V)
     assert playback_qos([_qos(B, V), _qos(R, L)], 9)[1:4] == (9, R, L)
     assert playback_qos([_qos(B, V)], 9)[2:4] == (R, V)
-    assert qos_yaml([]) == "" and "durability: transient_local" in qos_yaml([_qos(R, L)])
+    assert qos_yaml([]) == "[]" and "durability: transient_local" in qos_yaml([_qos(R, L)])
 
 
 @given(rate=st.floats(0.05, 50.0), start=st.integers(0, 2**62),
