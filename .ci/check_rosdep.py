@@ -27,7 +27,8 @@ DEPEND_TAGS = ("depend", "build_depend", "build_export_depend", "buildtool_depen
 def package_keys(path: Path) -> tuple[str, set[str]]:
     """The package's name and every dependency key it declares."""
     root = ET.parse(path).getroot()
-    return root.findtext("name", "").strip(), {e.text.strip() for t in DEPEND_TAGS for e in root.iter(t) if e.text}
+    keys = {e.text.strip() for tag in DEPEND_TAGS for e in root.iter(tag) if e.text}
+    return root.findtext("name", "").strip(), keys
 
 
 def released_packages(distribution: dict[str, Any]) -> set[str]:
