@@ -4,10 +4,25 @@
 with a descriptor carrying its description, unit and range, and keeps a validated instance of the
 dataclass up to date. A ``set_parameters`` call that breaks a range, a choice or a cross-field
 check is rejected with the core's message, and nothing changes.
+
+Types are static: a parameter keeps the ROS type of its field (``float`` -> DOUBLE, ``int`` ->
+INTEGER, ``str``, ``bool``, ``tuple[float, ...]`` -> DOUBLE_ARRAY) for the node's lifetime. A float
+parameter (or float array) also takes an integer value, coerced to float, from every source: a
+params file (``kp: 2``) or ``-p kp:=2`` when it is declared, and ``set_parameters`` at run time,
+in-process or through the ``~/set_parameters`` services that ``ros2 param set /node kp 12`` calls
+(the value is stored, published and described as DOUBLE 12.0). Any other type (string, bool, ...)
+is refused by rclpy's type check, ``Wrong parameter type, expected 'Type.DOUBLE' got
+'Type.STRING'``: at declaration as an ``InvalidParameterTypeException`` (the runner's exit code 2),
+at run time as an unsuccessful result with that reason, and nothing changes. The coercion is one
+pre-set parameters callback per node (``Node.add_pre_set_parameters_callback``); rclpy concatenates
+the lists that several such callbacks return, so a node that uses :func:`bind` adds none of its own.
 """
 
 from __future__ import annotations
 
+import typing
+import weakref
+from array import array
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
@@ -23,9 +38,7 @@ T = TypeVar("T")
 def descriptor(name: str, hint: Any, spec: Spec) -> ParameterDescriptor:
     """Build the ROS descriptor of one parameter from its core spec."""
     text = spec.doc + (f" [{spec.unit}]" if spec.unit else "")
-    # A float parameter also accepts an integer (``kp: 2`` in YAML, ``-p kp:=2``); the core's
-    # validation still rejects anything that is not a number.
-    desc = ParameterDescriptor(name=name, description=text, dynamic_typing=hint is float)
+    desc = ParameterDescriptor(name=name, description=text)
     if spec.choices is not None:
         desc.additional_constraints = "one of: " + ", ".join(spec.choices)
     elif spec.lo is not None and spec.hi is not None and hint is float:
@@ -39,6 +52,38 @@ def descriptor(name: str, hint: Any, spec: Spec) -> ParameterDescriptor:
 
 def _ros_value(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
+
+
+def float_type(hint: Any) -> Parameter.Type | None:
+    """The ROS type of a float field (DOUBLE, or DOUBLE_ARRAY for a tuple of floats), else None."""
+    if hint is float:
+        return Parameter.Type.DOUBLE
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple and args and all(a is float or a is Ellipsis for a in args):
+        return Parameter.Type.DOUBLE_ARRAY
+    return None
+
+
+def as_float(param: Parameter, kind: Parameter.Type | None) -> Parameter:
+    """``param`` with an integer (array) value turned into float for a ``kind`` parameter; else as is."""
+    if kind is Parameter.Type.DOUBLE and param.type_ is Parameter.Type.INTEGER:
+        return Parameter(param.name, kind, float(param.value))
+    if kind is Parameter.Type.DOUBLE_ARRAY and param.type_ is Parameter.Type.INTEGER_ARRAY:
+        return Parameter(param.name, kind, [float(v) for v in param.value])
+    return param
+
+
+_FLOATS: weakref.WeakKeyDictionary[Node, dict[str, Parameter.Type]] = weakref.WeakKeyDictionary()
+"""Per node: its float parameters declared by :func:`bind`, by full name, with their ROS type."""
+
+
+def _float_params(node: Node) -> dict[str, Parameter.Type]:
+    """The node's float parameters; the first call adds the node's coercing pre-set callback."""
+    kinds = _FLOATS.get(node)
+    if kinds is None:
+        kinds = _FLOATS[node] = {}
+        node.add_pre_set_parameters_callback(lambda params: [as_float(p, kinds.get(p.name)) for p in params])
+    return kinds
 
 
 class ParamBinding(Generic[T]):
@@ -59,11 +104,21 @@ class ParamBinding(Generic[T]):
         self._prefix = prefix
         self._on_change = on_change
         base = to_flat(defaults) if defaults is not None else None
+        floats = _float_params(node)
+        # params files and -p values; rclpy has no public accessor, and declaring skips pre-set callbacks
+        overrides: dict[str, Parameter] = node._parameter_overrides
         names = []
         for name, hint, default, spec in iter_specs(cls):
             full = prefix + name
+            kind = float_type(hint)
             start = base[name] if base is not None else default
-            node.declare_parameter(full, _ros_value(start), descriptor(full, hint, spec))
+            if full in overrides:
+                overrides[full] = as_float(overrides[full], kind)
+            # the default's type is the parameter's static type
+            node.declare_parameter(full, as_float(Parameter(full, value=_ros_value(start)), kind).value,
+                                   descriptor(full, hint, spec))
+            if kind is not None:
+                floats[full] = kind
             names.append(name)
         self._names = names
         flat = {n: node.get_parameter(prefix + n).value for n in names}
@@ -77,7 +132,8 @@ class ParamBinding(Generic[T]):
 
     def _mine(self, params: list[Parameter]) -> dict[str, Any]:
         n = len(self._prefix)
-        return {p.name[n:]: p.value for p in params
+        # arrays arrive from the parameter services as array.array; the core takes lists
+        return {p.name[n:]: list(p.value) if isinstance(p.value, array) else p.value for p in params
                 if p.name.startswith(self._prefix) and p.name[n:] in self._names}
 
     def _merged(self, params: list[Parameter]) -> T:
