@@ -6,10 +6,25 @@ ROS context is still alive afterwards, so a node's ``shutdown()`` hook can still
 PID sends the 5 V centre, a recorder closes its bag) before the context goes down. A context shut
 down from outside ends the spin with ``ExternalShutdownException``, which is a clean exit too.
 
-Stopping is bounded: a node still running :data:`SHUTDOWN_GRACE` s after SIGINT/SIGTERM (stuck in a
-callback or in teardown, in native code, say a DDS call that does not return) prints every
-thread's Python stack to stderr and exits with code 1, inside the 5 s after which a supervisor
-SIGKILLs it, and its log says where it hung. ``kill -USR1 PID`` prints the stacks at any time.
+Stopping has two parts:
+
+* the node's own teardown, from SIGINT/SIGTERM (or the end of the spin) to the return of
+  :func:`run`: the last spin slice, the ``shutdown()`` hook, ``destroy_node``, the executor's and
+  rclpy's shutdown and the destruction of the ROS context (the DDS participant goes with it, here,
+  not later in the interpreter's garbage collection). It is bounded: a node still in it after
+  :data:`SHUTDOWN_GRACE` s (stuck in a callback or in teardown, in native code, say a DDS call that
+  does not return) prints every thread's Python stack to stderr and exits with code 1, inside the
+  5 s after which a supervisor SIGKILLs it, and its log says where it hung.
+* the process' exit once :func:`run` has returned: the deadline is disarmed when the teardown is
+  done, so the interpreter's and the DDS library's own exit (module teardown, exit handlers: about
+  0.2 s here, 0.1 s of it Fast DDS' participant factory; ``bench/shutdown.py`` measures both parts)
+  ends with :func:`run`'s code, 0 after a clean stop, however slow it is. The node does not bound
+  it: a hung exit ends at the supervisor's SIGKILL (``spanmorph bringup`` 5 s after its SIGINT;
+  ``ros2 launch`` escalates to SIGTERM, then SIGKILL) or, by hand, at a further SIGTERM, whose
+  default action (terminate) is restored then. SIGINT stays ignored: a terminal's Ctrl-C under
+  ``ros2 launch`` reaches a node twice (to the process group, then from launch).
+
+``kill -USR1 PID`` prints the stacks at any time.
 """
 
 from __future__ import annotations
@@ -24,10 +39,12 @@ from collections.abc import Callable, Sequence
 from types import FrameType
 
 import rclpy
+from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import get_default_context
 
 from spanmorph_ros.core.config import ConfigError
 
@@ -37,7 +54,7 @@ DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 SPIN_SLICE = 0.05
 """Longest time between two looks at the stop flag [s]: bounds the reaction to SIGINT/SIGTERM."""
 SHUTDOWN_GRACE = 3.0
-"""Longest time from the stop (signal, or the end of the spin) to the end of the process [s]."""
+"""Longest time from the stop (signal, or the end of the spin) to the end of the node's teardown [s]."""
 
 
 class _StopFlag:
@@ -51,15 +68,16 @@ class _StopFlag:
 
 
 class _StopDeadline:
-    """Arms faulthandler's timer (stacks to stderr, then exit 1) when the stop begins.
+    """faulthandler's timer (stacks to stderr, then exit 1) over the node's teardown.
 
-    A signal reaches it through the signal wakeup fd, which CPython's C-level handler writes even
-    while the main thread is blocked in native code and cannot run the Python handler.
+    Armed when the stop begins, at most once; disarmed for good when the teardown is done. A signal
+    reaches it through the signal wakeup fd, which CPython's C-level handler writes even while the
+    main thread is blocked in native code and cannot run the Python handler.
     """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._armed = False
+        self._state = "idle"  # -> "armed" -> "done"
         self._reader, writer = socket.socketpair()
         writer.setblocking(False)
         self._writer = writer  # kept open for the process' lifetime
@@ -71,11 +89,17 @@ class _StopDeadline:
         self.arm()
 
     def arm(self) -> None:
-        """Start the :data:`SHUTDOWN_GRACE` countdown, once; it stays armed until the process ends."""
+        """Start the :data:`SHUTDOWN_GRACE` countdown, unless it was started or disarmed before."""
         with self._lock:
-            if not self._armed:
-                self._armed = True
+            if self._state == "idle":
+                self._state = "armed"
                 faulthandler.dump_traceback_later(SHUTDOWN_GRACE, exit=True)
+
+    def disarm(self) -> None:
+        """Stop the countdown for good: the teardown is done (a late wakeup cannot re-arm it)."""
+        with self._lock:
+            self._state = "done"
+            faulthandler.cancel_dump_traceback_later()
 
 
 def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
@@ -83,9 +107,10 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
 
     A signal that arrives while the node is being built ends the run right after construction.
 
-    The hook runs whether or not the context is still up, so it must not assume it can publish.
-    Returns the exit code: 0, or 2 for invalid parameters, from the core's validation or rclpy's
-    own type and range checks (printed as one line).
+    The hook runs whether or not the context is still up, so it must not assume it can publish; if
+    it raises, the rest of the teardown still runs, then the exception propagates. Returns the exit
+    code: 0, or 2 for invalid parameters, from the core's validation or rclpy's own type and range
+    checks (printed as one line). The stop deadline is disarmed on return (see the module docstring).
 
     Discovery defaults to loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
     environment sets another range explicitly.
@@ -93,6 +118,7 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where is it stuck?
     rclpy.init(args=list(sys.argv if args is None else args), signal_handler_options=SignalHandlerOptions.NO)
+    context = get_default_context()
     stop = _StopFlag()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
@@ -114,11 +140,23 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         deadline.arm()  # already armed if a signal began the stop
+        try:
+            _teardown(node, executor, context)
+        finally:
+            deadline.disarm()
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    return code
+
+
+def _teardown(node: Node | None, executor: SingleThreadedExecutor, context: Context) -> None:
+    """The node's ``shutdown()`` hook, then its ROS entities, the executor and the ROS context."""
+    try:
+        hook = getattr(node, "shutdown", None)
+        if callable(hook):
+            hook()
+    finally:
         if node is not None:
-            hook = getattr(node, "shutdown", None)
-            if callable(hook):
-                hook()
             node.destroy_node()
         executor.shutdown()  # before the context goes: a later Executor.__del__ would find it destroyed
         rclpy.try_shutdown()
-    return code
+        context.destroy()  # rcl/rmw context fini, DDS participant: here, not in the interpreter's GC
