@@ -2,7 +2,9 @@
 
 Prints each node as it joins the ROS graph, reports any that exit, and on Ctrl-C (or after
 ``--duration``) stops every child within 5 s, leaving no orphans. DDS discovery stays on loopback
-unless ``--discovery-range`` widens it.
+unless ``--discovery-range`` widens it. The graph's options are those of ``launch/rig.launch.py``
+(``--sim-time`` there is ``sim_time:=true``), from one description (``spanmorph_ros.graph``);
+``--sim`` and ``--serial PORT`` are shorthands.
 """
 
 from __future__ import annotations
@@ -12,80 +14,64 @@ import os
 import signal
 import sys
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 from spanmorph_ros.cli import UsageError
-from spanmorph_ros.graph import DISCOVERY_ENV, NodeSpec, Supervisor, default_config, rig_graph
+from spanmorph_ros.graph import DISCOVERY_ENV, Graph, GraphError, Supervisor, build_graph
+from spanmorph_ros.graph.description import Argument, arguments
 
 UP_TIMEOUT = 20.0
 """Seconds to wait for every node to join the graph [s]."""
 STOP_TIMEOUT = 5.0
 """Seconds from SIGINT until the nodes still running are SIGKILLed [s]."""
+STARTING_EXIT = "failed: /{name} exited with code {code}"
+RUNNING_EXIT = "exited: /{name} with code {code}; stopping the graph"
+"""How a node's exit is printed, while the graph starts and once it runs."""
+
+
+class _Serial(argparse.Action):
+    """``--serial PORT``: shorthand for ``--backend serial --port PORT``."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        namespace.backend, namespace.port = "serial", values
+
+
+def _add(p: argparse.ArgumentParser | argparse._MutuallyExclusiveGroup, a: Argument) -> None:
+    """``a`` as an option of bringup, typed as :meth:`Argument.parse` types the launch string."""
+    help_text = f"{a.description} (default: {a.default})" if a.default else a.description
+    if a.kind == "flag":
+        p.add_argument(a.option, dest=a.name, action="store_true", help=a.description)
+    elif a.kind == "list":
+        p.add_argument(a.option, dest=a.name, action="append", default=[], metavar=a.metavar,
+                       help=f"{a.description} (repeatable)")
+    else:
+        typed = {"path": Path, "number": float, "text": str}[a.kind]
+        p.add_argument(a.option, dest=a.name, type=typed, choices=a.choices, metavar=a.metavar,
+                       default=typed(a.default) if a.default else None, help=help_text)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add the ``bringup`` subcommand."""
+    """Add the ``bringup`` subcommand: the graph's arguments (description.arguments) and bringup's own."""
     p = sub.add_parser("bringup", help="start the rig graph (sim or serial) as separate processes",
                        description=__doc__)
-    backend = p.add_mutually_exclusive_group(required=True)
-    backend.add_argument("--sim", action="store_true", help="simulated PAM rig behind the valve driver")
-    backend.add_argument("--serial", metavar="PORT", help="real board (or mcu-emulator) on this tty")
-    p.add_argument("--config", type=Path, default=None, help="rig params YAML (default: 6 bar 20/10 rig)")
-    p.add_argument("--params", dest="extra_params", action="append", type=Path, default=[], metavar="FILE",
-                   help="extra params file read after --config (e.g. gains from `spanmorph tune`)")
-    p.add_argument("--record", action="store_true", help="record every topic to bags/<UTC timestamp>/")
-    p.add_argument("--bag", type=Path, default=None, help="bag folder for --record (must not exist)")
+    backend = p.add_mutually_exclusive_group()
+    for a in arguments():
+        _add(backend if a.name == "backend" else p, a)
+    backend.add_argument("--sim", dest="backend", action="store_const", const="sim",
+                         default=argparse.SUPPRESS, help="shorthand for --backend sim")
+    backend.add_argument("--serial", action=_Serial, metavar="PORT", default=argparse.SUPPRESS,
+                         help="shorthand for --backend serial --port PORT")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--sim-time", action="store_true",
-                   help="valve driver publishes /clock; every node uses sim time")
-    p.add_argument("--rate", type=float, default=1.0,
-                   help="real-time factor of the simulation with --sim-time (default 1)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE:PARAM:=VALUE",
-                   help="extra parameter for one node, e.g. span_command:profile.kind:=sine")
-    p.add_argument("--discovery-range", default=None, choices=("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"),
-                   help=f"{DISCOVERY_ENV} for all nodes (default LOCALHOST: never leaves loopback)")
     p.add_argument("--log-dir", type=Path, default=None, help="write each node's output to DIR/<node>.log")
     p.set_defaults(func=run)
 
 
-def parse_overrides(items: list[str]) -> dict[str, dict[str, str]]:
-    """``["node:param:=value", ...]`` -> ``{node: {param: value}}``."""
-    out: dict[str, dict[str, str]] = {}
-    for item in items:
-        node, sep, rest = item.partition(":")
-        param, sep2, value = rest.partition(":=")
-        if not (sep and sep2 and node and param):
-            raise UsageError(f"--set {item!r}: expected NODE:PARAM:=VALUE")
-        out.setdefault(node, {})[param] = value
-    return out
+def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str]) -> list[str]:
+    """Print each node as it appears in the graph; return those that never did.
 
-
-def graph_for(args: argparse.Namespace) -> list[NodeSpec]:
-    """The node list for these arguments, with the recorder last if asked."""
-    specs = rig_graph("serial" if args.serial else "sim", args.serial)
-    if args.record:
-        bag = args.bag or Path("bags") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-        if bag.exists():
-            raise UsageError(f"bag folder {bag} already exists")
-        specs.append(NodeSpec("recorder", "recorder", {"output": str(bag), "all_topics": "true"}))
-    return specs
-
-
-def node_params(spec: NodeSpec, args: argparse.Namespace,
-                overrides: dict[str, dict[str, str]]) -> dict[str, str]:
-    """Per-node ``-p`` parameters: sim time and the user's ``--set`` overrides."""
-    params: dict[str, str] = {}
-    if args.sim_time:
-        params["use_sim_time"] = "true"
-        if spec.module == "valve_driver":
-            params.update({"sim.publish_clock": "true", "sim.real_time_factor": str(args.rate)})
-    params.update(overrides.get(spec.name, {}))
-    return params
-
-
-def wait_up(sup: Supervisor, names: list[str], timeout: float) -> list[str]:
-    """Print each node as it appears in the graph; return those that never did."""
+    A node that exits meanwhile is printed once and added to ``reported``.
+    """
     import rclpy
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
@@ -97,51 +83,57 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float) -> list[str]:
     try:
         while missing and time.monotonic() - t0 < timeout:
             rclpy.spin_once(observer, timeout_sec=0.1)
+            report_exits(sup, reported, STARTING_EXIT)
+            missing = [n for n in missing if n not in reported]
             present = {n for n, _ns in observer.get_node_names_and_namespaces()}
             for name in [n for n in missing if n in present]:
                 child = next(c for c in sup.children if c.spec.name == name)
                 print(f"[bringup] up: /{name} (pid {child.proc.pid}) after {time.monotonic() - t0:.1f} s",
                       flush=True)
                 missing.remove(name)
-            for child in sup.dead():
-                if child.spec.name in missing:
-                    print(f"[bringup] failed: /{child.spec.name} exited with code {child.proc.returncode}",
-                          flush=True)
-                    missing.remove(child.spec.name)
     finally:
         observer.destroy_node()
         rclpy.try_shutdown()
     return missing
 
 
+def report_exits(sup: Supervisor, reported: set[str], template: str) -> list[str]:
+    """Print each child that has exited and is not in ``reported`` yet, once, with its code; return them."""
+    exited = [c for c in sup.dead() if c.spec.name not in reported]
+    for child in exited:
+        reported.add(child.spec.name)
+        print("[bringup] " + template.format(name=child.spec.name, code=child.proc.returncode), flush=True)
+    return [c.spec.name for c in exited]
+
+
+def graph_for(args: argparse.Namespace) -> Graph:
+    """The graph these options describe.
+
+    Raises:
+        UsageError: as :class:`~spanmorph_ros.graph.GraphError` says.
+    """
+    try:
+        return build_graph({a.name: getattr(args, a.name) for a in arguments()})
+    except GraphError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the graph, supervise it, stop it cleanly."""
-    config = (args.config or default_config()).resolve()
-    files = [config, *(p.resolve() for p in args.extra_params)]
-    for path in files:
-        if not path.is_file():
-            raise UsageError(f"params file {path} does not exist")
-    overrides = parse_overrides(args.overrides)
-    specs = graph_for(args)
-    unknown = set(overrides) - {s.name for s in specs}
-    if unknown:
-        raise UsageError(f"--set names unknown node(s) {', '.join(sorted(unknown))}")
-    env = dict(os.environ)
-    if args.discovery_range:
-        env[DISCOVERY_ENV] = args.discovery_range
-    sup = Supervisor(env, args.log_dir)
-    print(f"[bringup] params {', '.join(map(str, files))}; {DISCOVERY_ENV}={sup.env[DISCOVERY_ENV]}",
-          flush=True)
+    graph = graph_for(args)
+    sup = Supervisor({**os.environ, DISCOVERY_ENV: graph.discovery_range}, args.log_dir)
+    print(f"[bringup] params {', '.join(map(str, graph.params_files))}; "
+          f"{DISCOVERY_ENV}={sup.env[DISCOVERY_ENV]}", flush=True)
     failed = False
     reported: set[str] = set()  # nodes whose exit was already printed
     try:
-        for spec in specs:
-            sup.start(spec, files, node_params(spec, args, overrides))
-            if spec.module == "recorder":
-                print(f"[bringup] recording to {Path(spec.params['output']).resolve()}", flush=True)
-        missing = wait_up(sup, [s.name for s in specs], UP_TIMEOUT)
-        exited = [c.spec.name for c in sup.dead()]
-        reported.update(exited)  # wait_up printed their exit
+        for spec in graph.nodes:
+            sup.start(spec, graph.params_files)
+        if graph.bag is not None:
+            print(f"[bringup] recording to {graph.bag.resolve()}", flush=True)
+        missing = wait_up(sup, [s.name for s in graph.nodes], UP_TIMEOUT, reported)
+        report_exits(sup, reported, STARTING_EXIT)
+        exited = sorted(reported)
         if missing or exited:
             why = [f"not up after {UP_TIMEOUT:.0f} s: {', '.join(missing)}"] if missing else []
             why += [f"exited while starting: {', '.join(exited)}"] if exited else []
@@ -152,12 +144,7 @@ def run(args: argparse.Namespace) -> int:
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while t_end is None or time.monotonic() < t_end:
             time.sleep(0.2)
-            exited = [c for c in sup.dead() if c.spec.name not in reported]
-            for child in exited:
-                reported.add(child.spec.name)
-                print(f"[bringup] exited: /{child.spec.name} with code {child.proc.returncode}; "
-                      "stopping the graph", flush=True)
-            if exited:  # the graph is incomplete: stop it, as a launch file's on_exit=Shutdown would
+            if report_exits(sup, reported, RUNNING_EXIT):  # incomplete: stop, as rig.launch.py does
                 return 1
         return 0
     except KeyboardInterrupt:

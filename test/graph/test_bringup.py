@@ -1,4 +1,5 @@
-"""`spanmorph bringup --sim --record`: every node up, Ctrl-C stops all of them within 5 s, no orphans."""
+"""`spanmorph bringup --sim --record`: every node up, each the executable `ros2 run` would start, Ctrl-C
+stops all of them within 5 s, no orphans; a node that exits stops the graph with exit 1."""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ import time
 from pathlib import Path
 
 import pytest
+from ament_index_python.packages import get_package_prefix
 
+from spanmorph_ros.graph import NodeSpec, rig_graph
 from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.recording.verify import verify
 
@@ -24,6 +27,10 @@ def _alive(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return state != "Z"
+
+
+def _cmdline(pid: int) -> list[str]:
+    return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")[:-1]
 
 
 def _read_until(proc: subprocess.Popen, pattern: str, timeout: float, lines: list[str]) -> bool:
@@ -51,8 +58,13 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
     pids: list[int] = []
     try:
         assert _read_until(proc, r"all nodes up", 40.0, lines), "\n".join(lines)
-        pids = [int(m.group(1)) for line in lines if (m := re.search(r"up: /\w+ \(pid (\d+)\)", line))]
+        up = {m.group(1): int(m.group(2)) for line in lines
+              if (m := re.search(r"up: /(\w+) \(pid (\d+)\)", line))}
+        pids = list(up.values())
         assert len(pids) == 8  # 7 rig nodes + recorder
+        lib = Path(get_package_prefix("spanmorph_ros")) / "lib" / "spanmorph_ros"
+        for spec in [*rig_graph(), NodeSpec("recorder", "recorder")]:  # each runs what `ros2 run` would
+            assert str(lib / spec.module) in _cmdline(up[spec.name])[:2], (spec.name, _cmdline(up[spec.name]))
         assert any("ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in line for line in lines)
         wanted = ("/rig/raw", "/joints/state", "/valve/shoulder/command", "/wing/measured", "/span/command")
         deadline = time.monotonic() + 20.0  # the recorder subscribes as it discovers each topic

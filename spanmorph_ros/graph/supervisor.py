@@ -1,13 +1,10 @@
-"""The rig's node graph as data, and a supervisor that runs it as separate processes.
+"""The process supervisor behind ``spanmorph bringup``: starts nodes, stops all of them, no orphans.
 
-:func:`rig_graph` lists the nodes of one rig configuration (which executable, which node name,
-which parameters). ``spanmorph bringup`` starts them with :class:`Supervisor`, the way
-``ros2 launch`` would, and ``launch/rig.launch.py`` turns the same list into ``launch_ros``
-actions on a ROS install, so the two can never disagree.
-
-Every child runs ``python -m spanmorph_ros.nodes.<module> --ros-args ...`` in its own process
-group. Stopping sends SIGINT to every group, waits, then SIGKILLs what is left (after a SIGUSR1,
-on which the node prints its Python stacks): no orphans.
+Each node runs the executable ``ros2 run`` would: ``<prefix>/lib/spanmorph_ros/<exe>`` under the
+package prefix the ament index gives (a colcon install space, or the venv, which registers itself),
+and ``python -m spanmorph_ros.nodes.<module>`` only when the package is not in the index. Every
+child leads its own process group. Stopping sends SIGINT to every group, waits, then SIGKILLs what
+is left (after a SIGUSR1, on which the node prints its Python stacks).
 """
 
 from __future__ import annotations
@@ -19,46 +16,47 @@ import sys
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
 
-DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
-DEFAULT_DISCOVERY = "LOCALHOST"
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
-DEFAULT_CONFIG = "rig_6bar_20_10.yaml"
+from spanmorph_ros.graph.description import DEFAULT_DISCOVERY, DISCOVERY_ENV, PACKAGE, NodeSpec
+
 STACK_DUMP_WAIT = 0.2
 """Time a node that did not stop gets to print its stacks (SIGUSR1) before it is SIGKILLed [s]."""
 
 
-@dataclass(frozen=True)
-class NodeSpec:
-    """One process of the graph.
+def executable(module: str) -> list[str]:
+    """The command that runs node ``module``, resolved the way ``ros2 run spanmorph_ros <module>`` does.
 
-    Args:
-        module: module under ``spanmorph_ros.nodes`` that has ``main()`` (also the executable name).
-        name: ROS node name (``__node`` remap), which selects its section of the params file.
-        params: extra parameters, as ``name: "value"`` strings (YAML scalars).
+    Raises:
+        FileNotFoundError: the package is in the ament index but has no such executable.
     """
+    try:
+        from ament_index_python.packages import get_package_prefix
 
-    module: str
-    name: str
-    params: Mapping[str, str] = field(default_factory=dict)
+        prefix = Path(get_package_prefix(PACKAGE))
+    except (ImportError, LookupError, OSError):  # not in the index (or no AMENT_PREFIX_PATH)
+        return [sys.executable, "-m", f"spanmorph_ros.nodes.{module}"]
+    path = prefix / "lib" / PACKAGE / module
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f"no executable {path}: the ament index's {PACKAGE} lacks node {module}")
+    return [str(path)]
 
-    def argv(self, config: Path | Sequence[Path], overlay: Path | None = None) -> list[str]:
-        """The command line that runs this node with ``config`` (then ``overlay``) as params files.
 
-        ``config`` is one params file or several, later ones overriding earlier ones (e.g. the rig
-        YAML, then gains written by ``spanmorph tune``). rcl gives a params file precedence over
-        ``-p`` rules, so per-node values go into an overlay file read last (see :func:`write_overlay`).
-        """
-        files = [config] if isinstance(config, (str, Path)) else list(config)
-        args = [sys.executable, "-m", f"spanmorph_ros.nodes.{self.module}", "--ros-args",
-                "-r", f"__node:={self.name}"]
-        for path in [*files, *([overlay] if overlay is not None else [])]:
-            args += ["--params-file", str(path)]
-        return args
+def node_argv(spec: NodeSpec, config: Path | Sequence[Path], overlay: Path | None = None) -> list[str]:
+    """The command line that runs ``spec`` with ``config`` (then ``overlay``) as params files.
+
+    ``config`` is one params file or several, later ones overriding earlier ones (e.g. the rig
+    YAML, then gains written by ``spanmorph tune``). rcl gives a params file precedence over
+    ``-p`` rules, so per-node values go into an overlay file read last (see :func:`write_overlay`).
+    """
+    files = [config] if isinstance(config, (str, Path)) else list(config)
+    args = [*executable(spec.module), "--ros-args", "-r", f"__node:={spec.name}"]
+    for path in [*files, *([overlay] if overlay is not None else [])]:
+        args += ["--params-file", str(path)]
+    return args
 
 
 def write_overlay(path: Path, node: str, params: Mapping[str, str]) -> Path:
@@ -66,35 +64,6 @@ def write_overlay(path: Path, node: str, params: Mapping[str, str]) -> Path:
     values = {key: yaml.safe_load(value) if value.strip() else value for key, value in params.items()}
     path.write_text(yaml.safe_dump({node: {"ros__parameters": values}}, sort_keys=True))
     return path
-
-
-def default_config() -> Path:
-    """The default rig YAML: the installed share directory on a ROS install, else the repo's."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        share = Path(get_package_share_directory("spanmorph_ros")) / "config" / DEFAULT_CONFIG
-        if share.is_file():
-            return share
-    except (ImportError, LookupError, ValueError, OSError):
-        pass
-    return CONFIG_DIR / DEFAULT_CONFIG
-
-
-def rig_graph(backend: str = "sim", serial_port: str | None = None) -> list[NodeSpec]:
-    """The six kinds of node of the rig (PID once per active joint)."""
-    driver = {"backend": backend}
-    if serial_port:
-        driver["serial.port"] = serial_port
-    return [
-        NodeSpec("valve_driver", "valve_driver", driver),
-        NodeSpec("potentiometer_publisher", "potentiometer_publisher"),
-        NodeSpec("joint_pid", "joint_pid_shoulder", {"joint": "shoulder"}),
-        NodeSpec("joint_pid", "joint_pid_elbow", {"joint": "elbow"}),
-        NodeSpec("inverse_kinematics", "inverse_kinematics"),
-        NodeSpec("avian_mapping", "avian_mapping"),
-        NodeSpec("span_command", "span_command"),
-    ]
 
 
 def ros_env(base: Mapping[str, str] | None = None, discovery: str | None = None) -> dict[str, str]:
@@ -124,17 +93,22 @@ class Supervisor:
         self.children: list[Child] = []
         self._overlays = tempfile.TemporaryDirectory(prefix="spanmorph_params_")
 
+    def command(self, spec: NodeSpec, config: Path | Sequence[Path],
+                extra_params: Mapping[str, str] | None = None) -> list[str]:
+        """The command line :meth:`start` runs for ``spec`` (writing its overlay of per-node parameters)."""
+        params = {**spec.params, **(extra_params or {})}
+        overlay = write_overlay(Path(self._overlays.name) / f"{spec.name}.yaml", spec.name, params) \
+            if params else None
+        return node_argv(spec, config, overlay)
+
     def start(self, spec: NodeSpec, config: Path | Sequence[Path],
               extra_params: Mapping[str, str] | None = None, argv: Sequence[str] | None = None) -> Child:
         """Start one node (or an arbitrary ``argv``) in a new process group."""
+        command = list(argv) if argv else self.command(spec, config, extra_params)
         out = None
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             out = open(self.log_dir / f"{spec.name}.log", "ab")
-        params = {**spec.params, **(extra_params or {})}
-        overlay = write_overlay(Path(self._overlays.name) / f"{spec.name}.yaml", spec.name, params) \
-            if params else None
-        command = list(argv) if argv else spec.argv(config, overlay)
         proc = subprocess.Popen(command, env=self.env, stdin=subprocess.DEVNULL, stdout=out,
                                 stderr=subprocess.STDOUT if out else None, start_new_session=True)
         if out is not None:

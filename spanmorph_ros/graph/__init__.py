@@ -1,0 +1,27 @@
+"""The rig's node graph: one description, and the two ways to run it.
+
+- :mod:`.description`: the nodes and the arguments that shape them, as data (:func:`build_graph`).
+- :mod:`.supervisor`: the process supervisor behind ``spanmorph bringup``.
+- :mod:`.launch_adapter`: the description as ``launch``/``launch_ros`` keyword arguments, for
+  ``launch/rig.launch.py``.
+
+The names most users need are re-exported here.
+"""
+
+from spanmorph_ros.graph.description import (
+    CONFIG_DIR,
+    DEFAULT_CONFIG,
+    DEFAULT_DISCOVERY,
+    DISCOVERY_ENV,
+    Graph,
+    GraphError,
+    NodeSpec,
+    build_graph,
+    default_config,
+    rig_graph,
+)
+from spanmorph_ros.graph.supervisor import Child, Supervisor, ros_env, write_overlay
+
+__all__ = ["CONFIG_DIR", "DEFAULT_CONFIG", "DEFAULT_DISCOVERY", "DISCOVERY_ENV", "Child", "Graph",
+           "GraphError", "NodeSpec", "Supervisor", "build_graph", "default_config", "rig_graph", "ros_env",
+           "write_overlay"]

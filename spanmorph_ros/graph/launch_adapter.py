@@ -1,0 +1,65 @@
+"""The translation behind ``launch/rig.launch.py``, as plain data so it runs (and is tested) without launch.
+
+:func:`launch_arguments` gives the keyword arguments of each ``DeclareLaunchArgument``,
+:func:`launch_nodes` those of each ``launch_ros.actions.Node`` for the launch strings given, and
+:func:`on_node_exit` is every node's ``on_exit``: a node that exits while the launch is not shutting
+down raises, which ``LaunchService`` (jazzy) turns into a shutdown of every other node and a return
+code of 1. A ``Shutdown`` action would stop the graph too, but ``ros2 launch`` would then exit 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+from spanmorph_ros.graph.description import DISCOVERY_ENV, PACKAGE, arguments, build_graph, parse_launch
+
+LIST_FORMAT = " (a space-separated list, shell-quoted as needed)"
+"""Appended to the description of the launch arguments that take several values."""
+
+
+class NodeExited(RuntimeError):
+    """A node of the launched graph exited while the graph was running."""
+
+
+class _ProcessExited(Protocol):
+    returncode: int
+    process_name: str
+
+
+class _Context(Protocol):
+    is_shutdown: bool
+
+
+def launch_arguments() -> list[dict[str, Any]]:
+    """Keyword arguments of one ``DeclareLaunchArgument`` per graph argument, in order."""
+    return [{"name": a.name, "default_value": a.default,
+             "description": a.description + (LIST_FORMAT if a.kind == "list" else ""),
+             "choices": list(a.launch_choices) if a.launch_choices else None} for a in arguments()]
+
+
+def launch_nodes(values: Mapping[str, str]) -> list[dict[str, Any]]:
+    """Keyword arguments of one ``launch_ros.actions.Node`` per node, for these launch strings by name.
+
+    Each node reads the params files, then its own parameters (a dict, which launch_ros writes to a
+    params file read last, as bringup's overlay); every node stops the launch when it exits.
+
+    Raises:
+        GraphError: as :func:`~spanmorph_ros.graph.description.build_graph`.
+    """
+    graph = build_graph(parse_launch(values))
+    files = [str(p) for p in graph.params_files]
+    return [{"package": PACKAGE, "executable": node.module, "name": node.name,
+             "parameters": [*files, *([dict(node.params)] if node.params else [])],
+             "additional_env": {DISCOVERY_ENV: graph.discovery_range},
+             "output": "screen", "on_exit": on_node_exit} for node in graph.nodes]
+
+
+def on_node_exit(event: _ProcessExited, context: _Context) -> None:
+    """A node's ``on_exit``: outside a shutdown its exit ends the launch with a non-zero status.
+
+    Raises:
+        NodeExited: the launch was not shutting down (naming the process and its exit code).
+    """
+    if not context.is_shutdown:
+        raise NodeExited(f"{event.process_name} exited with code {event.returncode}: stopping the graph")
