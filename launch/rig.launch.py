@@ -1,8 +1,17 @@
-"""ROS 2 launch file of the rig graph, for ROS installs (`ros2 launch spanmorph_ros rig.launch.py`).
+"""The rig graph for ``ros2 launch spanmorph_ros rig.launch.py``: the same nodes as ``spanmorph bringup``.
 
-It reads the same node list as `spanmorph bringup` (spanmorph_ros.graph.rig_graph), so the two
-start the same processes with the same parameters. Arguments: config (params YAML), backend
-(sim|serial), port (serial device).
+A thin adapter over ``spanmorph_ros.graph``: the arguments, the nodes and their parameters all come
+from its description (``ros2 launch spanmorph_ros rig.launch.py --show-args`` lists each argument
+with its description and choices), so the two front ends cannot disagree. Bringup's ``--sim-time``
+is ``sim_time:=true`` here, and so on. Arguments taking several values are one space-separated,
+shell-quoted string:
+
+    ros2 launch spanmorph_ros rig.launch.py backend:=serial port:=/dev/ttyACM0 record:=true
+    ros2 launch spanmorph_ros rig.launch.py params:='gains.yaml more.yaml' \\
+        set:='span_command:profile.kind:=sine joint_pid_shoulder:pid.kp:=12.0'
+
+A node that exits while the graph runs (a bad parameter, a crash) stops every other node and
+``ros2 launch`` exits 1, as bringup does; Ctrl-C stops the graph with exit 0.
 """
 
 from launch import LaunchContext, LaunchDescription
@@ -10,25 +19,15 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from spanmorph_ros.graph import default_config, rig_graph
+from spanmorph_ros.graph.launch_adapter import launch_arguments, launch_nodes
 
 
 def _nodes(context: LaunchContext) -> list[Node]:
-    config = LaunchConfiguration("config").perform(context)
-    backend = LaunchConfiguration("backend").perform(context)
-    port = LaunchConfiguration("port").perform(context) or None
-    return [
-        Node(package="spanmorph_ros", executable=spec.module, name=spec.name,
-             parameters=[config, dict(spec.params)], output="screen")
-        for spec in rig_graph(backend, port)
-    ]
+    values = {a["name"]: LaunchConfiguration(a["name"]).perform(context) for a in launch_arguments()}
+    return [Node(**kwargs) for kwargs in launch_nodes(values)]
 
 
 def generate_launch_description() -> LaunchDescription:
-    """The rig graph with its launch arguments."""
-    return LaunchDescription([
-        DeclareLaunchArgument("config", default_value=str(default_config())),
-        DeclareLaunchArgument("backend", default_value="sim"),
-        DeclareLaunchArgument("port", default_value=""),
-        OpaqueFunction(function=_nodes),
-    ])
+    """The graph's launch arguments, then its nodes."""
+    return LaunchDescription([*(DeclareLaunchArgument(**kwargs) for kwargs in launch_arguments()),
+                              OpaqueFunction(function=_nodes)])

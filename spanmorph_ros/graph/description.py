@@ -14,7 +14,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
+
+import yaml
 
 PACKAGE = "spanmorph_ros"
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
@@ -161,6 +163,11 @@ def rig_graph(backend: str = "sim", serial_port: str | None = None) -> list[Node
         NodeSpec("avian_mapping", "avian_mapping"),
         NodeSpec("span_command", "span_command"),
     ]
+
+
+def parameter_values(params: Mapping[str, str]) -> dict[str, Any]:
+    """``name: "value"`` strings (as on a ``-p`` command line) -> typed values (YAML; ``""`` stays)."""
+    return {key: yaml.safe_load(value) if value.strip() else value for key, value in params.items()}
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, str]]:

@@ -12,7 +12,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, Protocol
 
-from spanmorph_ros.graph.description import DISCOVERY_ENV, PACKAGE, arguments, build_graph, parse_launch
+from spanmorph_ros.graph.description import (
+    DISCOVERY_ENV,
+    PACKAGE,
+    arguments,
+    build_graph,
+    parameter_values,
+    parse_launch,
+)
 
 LIST_FORMAT = " (a space-separated list, shell-quoted as needed)"
 """Appended to the description of the launch arguments that take several values."""
@@ -41,16 +48,20 @@ def launch_arguments() -> list[dict[str, Any]]:
 def launch_nodes(values: Mapping[str, str]) -> list[dict[str, Any]]:
     """Keyword arguments of one ``launch_ros.actions.Node`` per node, for these launch strings by name.
 
-    Each node reads the params files, then its own parameters (a dict, which launch_ros writes to a
-    params file read last, as bringup's overlay); every node stops the launch when it exits.
+    Each node reads the params files, then its own parameters, typed as bringup's overlay types them:
+    launch_ros writes this dict as given (it does not parse plain strings) to a params file read last,
+    under the node's name because the namespace is given (without it, under ``/**``, which loses to
+    the rig YAML's per-node sections whatever the order). Launch labels each process by its node
+    name; every node stops the launch when it exits.
 
     Raises:
         GraphError: as :func:`~spanmorph_ros.graph.description.build_graph`.
     """
     graph = build_graph(parse_launch(values))
     files = [str(p) for p in graph.params_files]
-    return [{"package": PACKAGE, "executable": node.module, "name": node.name,
-             "parameters": [*files, *([dict(node.params)] if node.params else [])],
+    return [{"package": PACKAGE, "executable": node.module, "name": node.name, "namespace": "/",
+             "exec_name": node.name,
+             "parameters": [*files, *([parameter_values(node.params)] if node.params else [])],
              "additional_env": {DISCOVERY_ENV: graph.discovery_range},
              "output": "screen", "on_exit": on_node_exit} for node in graph.nodes]
 

@@ -21,7 +21,13 @@ from pathlib import Path
 
 import yaml
 
-from spanmorph_ros.graph.description import DEFAULT_DISCOVERY, DISCOVERY_ENV, PACKAGE, NodeSpec
+from spanmorph_ros.graph.description import (
+    DEFAULT_DISCOVERY,
+    DISCOVERY_ENV,
+    PACKAGE,
+    NodeSpec,
+    parameter_values,
+)
 
 STACK_DUMP_WAIT = 0.2
 """Time a node that did not stop gets to print its stacks (SIGUSR1) before it is SIGKILLed [s]."""
@@ -61,8 +67,7 @@ def node_argv(spec: NodeSpec, config: Path | Sequence[Path], overlay: Path | Non
 
 def write_overlay(path: Path, node: str, params: Mapping[str, str]) -> Path:
     """Write ``params`` (``name: "value"`` as on a ``-p`` command line) as a params file for ``node``."""
-    values = {key: yaml.safe_load(value) if value.strip() else value for key, value in params.items()}
-    path.write_text(yaml.safe_dump({node: {"ros__parameters": values}}, sort_keys=True))
+    path.write_text(yaml.safe_dump({node: {"ros__parameters": parameter_values(params)}}, sort_keys=True))
     return path
 
 

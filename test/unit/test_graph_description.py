@@ -68,17 +68,20 @@ def bringup_side(argv: list[str]) -> tuple[list[Started], str]:
 
 
 def launch_side(values: dict[str, str]) -> tuple[list[Started], str]:
-    """What rig.launch.py hands launch_ros, resolved as launch_ros does (ExecutableInPackage, yaml values)."""
+    """What rig.launch.py hands launch_ros, its executable resolved as launch_ros does (ExecutableInPackage).
+
+    launch_ros writes the dict as given (test_launch_file.py checks it): its values must be typed.
+    """
     out, ranges = [], set()
     for kw in launch_nodes(values):
         assert kw["package"] == PACKAGE and kw["on_exit"] is on_node_exit and kw["output"] == "screen"
+        assert kw["namespace"] == "/"  # launch_ros then writes the node's own values under its name
         params = kw["parameters"]
         files = [p for p in params if isinstance(p, str)]
         dicts = [p for p in params if isinstance(p, dict)]
         assert params == [*files, *dicts] and len(dicts) <= 1  # per-node values last, as bringup's overlay
-        typed = {k: yaml.safe_load(v) if v else v for d in dicts for k, v in d.items()}
         exe = str(Path(get_package_prefix(PACKAGE)) / "lib" / PACKAGE / kw["executable"])
-        out.append(Started([exe], kw["name"], files, typed))
+        out.append(Started([exe], kw["name"], files, {k: v for d in dicts for k, v in d.items()}))
         ranges.add(kw["additional_env"][DISCOVERY_ENV])
     assert len(ranges) == 1
     return out, ranges.pop()
