@@ -10,8 +10,9 @@ shell-quoted string:
     ros2 launch spanmorph_ros rig.launch.py params:='gains.yaml more.yaml' \\
         set:='span_command:profile.kind:=sine joint_pid_shoulder:pid.kp:=12.0'
 
-A node that exits while the graph runs (a bad parameter, a crash) stops every other node and
-``ros2 launch`` exits 1, as bringup does; Ctrl-C stops the graph with exit 0.
+A node that fails while the graph runs (a bad parameter, a crash) stops every other node and
+``ros2 launch`` exits 1, as bringup does; Ctrl-C stops the graph with exit 0, and so does a node
+that stopped cleanly on a signal from outside launch (exit 0: it was told to stop).
 """
 
 from launch import LaunchContext, LaunchDescription

@@ -2,7 +2,7 @@
 
 :func:`launch_arguments` gives the keyword arguments of each ``DeclareLaunchArgument``,
 :func:`launch_nodes` those of each ``launch_ros.actions.Node`` for the launch strings given, and
-:func:`on_node_exit` is every node's ``on_exit``: a node that exits while the launch is not shutting
+:func:`on_node_exit` is every node's ``on_exit``: a node that fails while the launch is not shutting
 down raises, which ``LaunchService`` (jazzy) turns into a shutdown of every other node and a return
 code of 1. A ``Shutdown`` action would stop the graph too, but ``ros2 launch`` would then exit 0.
 """
@@ -66,11 +66,21 @@ def launch_nodes(values: Mapping[str, str]) -> list[dict[str, Any]]:
              "output": "screen", "on_exit": on_node_exit} for node in graph.nodes]
 
 
-def on_node_exit(event: _ProcessExited, context: _Context) -> None:
-    """A node's ``on_exit``: outside a shutdown its exit ends the launch with a non-zero status.
+def on_node_exit(event: _ProcessExited, context: _Context) -> list[Any] | None:
+    """A node's ``on_exit``: outside a launch shutdown, its exit ends the launch.
+
+    A node exits 0 only when told to stop (SIGINT/SIGTERM not sent by launch: a terminal's Ctrl-C
+    reaching the node first, or the whole group signalled while launch ignores SIGINT, as a script's
+    background job does): then a ``Shutdown`` stops the rest and the launch exits 0. Any other code
+    is a failure: the launch stops with exit 1.
 
     Raises:
-        NodeExited: the launch was not shutting down (naming the process and its exit code).
+        NodeExited: the node failed (naming the process and its exit code).
     """
-    if not context.is_shutdown:
-        raise NodeExited(f"{event.process_name} exited with code {event.returncode}: stopping the graph")
+    if context.is_shutdown:
+        return None
+    if event.returncode == 0:
+        from launch.actions import Shutdown  # only ever called by launch
+
+        return [Shutdown(reason=f"{event.process_name} stopped")]
+    raise NodeExited(f"{event.process_name} exited with code {event.returncode}: stopping the graph")

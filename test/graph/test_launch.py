@@ -1,6 +1,6 @@
 """`ros2 launch spanmorph_ros rig.launch.py` supervises the graph as `spanmorph bringup` does: a bad
-argument is refused, a node that exits stops every other node and the launch exits non-zero, Ctrl-C
-stops the graph with exit 0.
+argument is refused, a node that fails stops every other node and the launch exits non-zero, Ctrl-C
+(or a node stopped cleanly from outside) stops the graph with exit 0.
 
 Needs the real ROS 2 command line with launch_ros (a ROS install; not on PyPI) and the package in the
 ament index; skipped otherwise.
@@ -140,3 +140,17 @@ def test_a_node_that_exits_ends_the_whole_launch_with_a_non_zero_status(launch):
     assert re.search(exited, run.output()), run.output()
     assert len(re.findall(r"sending signal 'SIGINT'", run.output())) == len(RIG) - 1, run.output()  # the rest
     assert not run.leftovers(), run.output()
+
+
+def test_a_node_stopped_from_outside_stops_the_graph_with_exit_0(launch, ros):
+    run = launch()  # a SIGINT that reaches a node, not launch (a terminal Ctrl-C may reach the nodes first)
+    assert _wait_up(run, 60.0), run.output()
+    pid = int(re.search(r"\[span_command-\d+\]: process started with pid \[(\d+)\]", run.output()).group(1))
+    os.kill(pid, signal.SIGINT)
+    try:
+        code = run.wait(20.0)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the launch still runs 20 s after span_command stopped:\n" + run.output())
+    assert code == 0, run.output()
+    assert not run.leftovers(), run.output()
+    assert len(re.findall(r"process has finished cleanly", run.output())) == len(RIG), run.output()

@@ -206,11 +206,13 @@ def test_every_argument_has_a_description_and_the_launch_file_declares_each(monk
         == "SUBNET"
 
 
-def test_a_node_exit_fails_the_launch_unless_it_is_shutting_down():
-    event = SimpleNamespace(process_name="valve_driver-1", returncode=2)
-    with pytest.raises(NodeExited, match="valve_driver-1 exited with code 2"):
-        on_node_exit(event, SimpleNamespace(is_shutdown=False))
-    assert on_node_exit(event, SimpleNamespace(is_shutdown=True)) is None
+def test_a_node_that_fails_fails_the_launch_unless_it_is_shutting_down():
+    for code in (2, 1, -9):
+        event = SimpleNamespace(process_name="valve_driver-1", returncode=code)
+        with pytest.raises(NodeExited, match=f"valve_driver-1 exited with code {code}"):
+            on_node_exit(event, SimpleNamespace(is_shutdown=False))
+        assert on_node_exit(event, SimpleNamespace(is_shutdown=True)) is None
+    # a clean exit (0) outside a shutdown stops the launch with exit 0: test_launch_file.py, with launch
 
 
 def _fake_prefix(root: Path, with_exe: bool) -> Path:

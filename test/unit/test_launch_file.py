@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import yaml
@@ -17,10 +18,10 @@ pytest.importorskip("launch_ros", reason="launch/launch_ros not importable (not 
                                          "them): the launch file's translation is tested without them")
 
 from launch import LaunchContext
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch_ros.actions import Node
 
-from spanmorph_ros.graph.launch_adapter import launch_arguments, launch_nodes
+from spanmorph_ros.graph.launch_adapter import launch_arguments, launch_nodes, on_node_exit
 
 LAUNCH_FILE = Path(__file__).resolve().parents[2] / "launch" / "rig.launch.py"
 
@@ -70,3 +71,10 @@ def test_the_launch_file_starts_the_description_s_nodes_with_its_parameters(valu
         assert paths[:len(paths) - len(own)] == [p for p in want["parameters"] if isinstance(p, str)]
         for path, values in zip(paths[len(paths) - len(own):], own, strict=True):  # read last, typed as given
             assert yaml.safe_load(Path(path).read_text()) == {node.node_name: {"ros__parameters": values}}
+
+
+def test_a_node_that_stopped_cleanly_shuts_the_launch_down():
+    event = SimpleNamespace(process_name="span_command-7", returncode=0)
+    actions = on_node_exit(event, SimpleNamespace(is_shutdown=False))
+    assert [type(a) for a in actions] == [Shutdown]
+    assert on_node_exit(event, SimpleNamespace(is_shutdown=True)) is None
