@@ -1,9 +1,9 @@
 """The rig's node graph as data: its nodes, and the arguments that shape them.
 
-One description for both front ends. ``spanmorph bringup`` makes an argparse option of each entry of
-:data:`ARGUMENTS` (``--sim-time`` for ``sim_time``), ``launch/rig.launch.py`` a ``DeclareLaunchArgument``
-(``sim_time:=true``); both hand the values to :func:`build_graph`, so they start the same nodes with
-the same params files and parameters. Neither needs ROS to build the graph: it is plain data.
+One description for both front ends. ``spanmorph bringup`` makes an argparse option of each of
+:func:`arguments` (``--sim-time`` for ``sim_time``), ``launch/rig.launch.py`` a
+``DeclareLaunchArgument`` (``sim_time:=true``); both hand the values to :func:`build_graph`, so they
+start the same nodes with the same params files and parameters. Building the graph needs no ROS.
 """
 
 from __future__ import annotations
@@ -216,7 +216,7 @@ def build_graph(values: Mapping[str, object]) -> Graph:
     for a in arguments():
         if a.choices is not None and v[a.name] not in a.choices:
             raise GraphError(f"{a.name}: {v[a.name]!r} is not one of {', '.join(a.choices)}")
-    files = tuple(Path(p).resolve() for p in [v["config"], *v["params"]])
+    files = tuple(Path(p).resolve() for p in [v["config"] or default_config(), *v["params"]])
     for path in files:
         if not path.is_file():
             raise GraphError(f"params file {path} does not exist")
