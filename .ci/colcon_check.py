@@ -86,10 +86,15 @@ def node_commands(parent: int) -> list[list[str]]:
 
 def check_closed_loop(prefix: Path) -> None:
     """Check 3."""
+    with tempfile.TemporaryDirectory(prefix="colcon_check_") as tmp:
+        run_closed_loop(prefix, Path(tmp) / "bag")
+
+
+def run_closed_loop(prefix: Path, bag: Path) -> None:
+    """Run ``spanmorph bringup --sim --record`` from the install space into ``bag``; check it."""
     from spanmorph_ros import graph
     from spanmorph_ros.recording.reader import Bag
 
-    bag = Path(tempfile.mkdtemp(prefix="colcon_check_")) / "bag"
     cmd = [str(prefix / "lib" / PACKAGE / "spanmorph"), "bringup", "--sim", "--record", "--bag", str(bag),
            "--duration", str(RUN_SECONDS)]
     print("colcon check: " + " ".join(cmd), flush=True)
