@@ -128,14 +128,14 @@ def arguments() -> tuple[Argument, ...]:
     return (
         Argument("backend", "valve driver backend: the simulated PAM rig, or the board on a serial port",
                  "sim", choices=BACKENDS),
-        Argument("port", "serial device of the board with backend serial (default: the config's "
-                 "serial.port)", metavar="TTY"),
+        Argument("port", "serial device of the board with backend serial; empty: the config's serial.port",
+                 metavar="TTY"),
         Argument("config", "rig params YAML given to every node", str(default_config()), "path",
                  metavar="FILE"),
         Argument("params", "extra params files read after config, later ones win (e.g. gains from "
                  "`spanmorph tune`)", kind="list", metavar="FILE"),
         Argument("record", "also run the recorder: every topic to a rosbag2 (MCAP) bag", "false", "flag"),
-        Argument("bag", f"bag folder when recording, must not exist (default: {BAG_DIR}/<UTC timestamp>)",
+        Argument("bag", f"bag folder when recording, must not exist; empty: {BAG_DIR}/<UTC timestamp>",
                  kind="path", metavar="DIR"),
         Argument("sim_time", "the valve driver publishes /clock and every node uses sim time", "false",
                  "flag"),

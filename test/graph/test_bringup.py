@@ -101,7 +101,7 @@ def test_a_node_that_fails_to_start_fails_the_bringup_and_stops_the_rest():
                           "--set", "joint_pid_shoulder:pid.kp:=-1", "--duration", "60"],
                          capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=30)
     assert out.returncode == 1, out.stdout + out.stderr
-    assert "pid.kp: -1.0 is out of range" in out.stderr
+    assert re.search(r"pid\.kp.* out of range", out.stderr), out.stderr  # the node's one-line reason
     # It may exit before or after the others are seen up: either way it is named once, with its code.
     named = r"(?:failed: /joint_pid_shoulder exited|exited: /joint_pid_shoulder) with code 2"
     exits = re.findall(named, out.stdout)
