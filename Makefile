@@ -43,15 +43,20 @@ $(VENV)/.stamp-msgs: $(VENV)/.stamp-deps $(MSG_SRC)
 	    || { tail -n 60 $(BUILD).build.log; exit 1; }
 	touch $@
 
-$(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg package.xml
+SHARE_FILES := $(shell find config launch -type f)
+$(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg package.xml $(SHARE_FILES)
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@# setup.cfg puts executables in lib/spanmorph_ros (where `ros2 run` looks); expose them on PATH too.
 	for exe in $(VENV)/lib/spanmorph_ros/*; do ln -sf ../lib/spanmorph_ros/$${exe##*/} $(VENV)/bin/; done
 	@# The editable install skips data_files: register the package in the venv's ament index the way
 	@# colcon's install does (marker, package.xml, config, launch under share/), linked to this tree.
+	@# Real directories with a link per file: `ros2 launch` walks share/ with os.walk, which does not
+	@# follow directory links.
+	rm -rf $(SHARE)/spanmorph_ros
 	mkdir -p $(SHARE)/ament_index/resource_index/packages $(SHARE)/spanmorph_ros
 	cp resource/spanmorph_ros $(SHARE)/ament_index/resource_index/packages/spanmorph_ros
-	R=$$(pwd); for f in package.xml config launch; do ln -sfn $$R/$$f $(SHARE)/spanmorph_ros/$$f; done
+	R=$$(pwd); for f in package.xml $(SHARE_FILES); do \
+	    mkdir -p $(SHARE)/spanmorph_ros/$$(dirname $$f) && ln -sf $$R/$$f $(SHARE)/spanmorph_ros/$$f; done
 	@# ament_index_python reads AMENT_PREFIX_PATH: every interpreter of the venv defaults it to the venv.
 	echo 'import os, sys; os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)' \
 	    > $$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/spanmorph_ament_prefix.pth
