@@ -19,9 +19,15 @@ Timing: a :class:`HostTimedBackend` (the simulation) produces a sample only when
 :meth:`HostTimedBackend.tick`, once per sample period on the node's schedule; any other backend
 samples on its own clock (the board streams) and calls ``notify`` when samples are queued.
 
-Safety: the node centres a valve whose commands went stale (:class:`CommandWatchdog`) and every
-valve on shutdown (:meth:`Backend.centre`, then :meth:`Backend.close`); a backend centres the
-valves itself on its own faults and reports them through :meth:`Backend.health`.
+Safety: the node centres a valve whose commands went stale (a
+:class:`~spanmorph_ros.core.freshness.Freshness` on the steady clock) and every valve on shutdown
+(:meth:`Backend.centre`, then :meth:`Backend.close`); after each of its freshness checks it renews
+the backend's feed lease (:meth:`Backend.keepalive`), so a rig with its own watchdog (the board) is
+fed only while the node's check runs. A backend centres the valves itself on its own faults and
+reports them through :meth:`Backend.health`. A rig that cannot be reached at all when the node
+starts (a serial port that does not exist) makes :meth:`Backend.start` raise
+:class:`BackendStartError`: the driver exits 1 with its one-line message; later losses are faults
+of the running backend (reported, retried).
 """
 
 from __future__ import annotations
@@ -88,6 +94,10 @@ class UnknownValveError(KeyError):
         return str(self.args[0])
 
 
+class BackendStartError(RuntimeError):
+    """The rig cannot be reached when the backend starts (e.g. its serial port cannot be opened)."""
+
+
 class Declare(Protocol):
     """Declares the parameters of config dataclass ``cls`` under ``prefix``; returns their values."""
 
@@ -120,7 +130,11 @@ class Backend(ABC):
 
     @abstractmethod
     def start(self, notify: Callable[[], None]) -> None:
-        """Begin operating; ``notify()`` (any thread) signals queued samples or a health change."""
+        """Begin operating; ``notify()`` (any thread) signals queued samples or a health change.
+
+        Raises:
+            BackendStartError: the rig cannot be reached at all (the message names it).
+        """
 
     def command(self, joint: str, volts: float) -> None:
         """Hold ``volts`` [V] on the valve of ``joint`` until the next command.
@@ -158,6 +172,12 @@ class Backend(ABC):
     def _apply(self, index: int) -> None:  # noqa: B027 - optional hook
         """Hook: the held command of valve ``index`` changed (e.g. send it to the board)."""
 
+    def keepalive(self, seconds: float) -> None:  # noqa: B027 - optional hook
+        """Feed the rig's own watchdog for ``seconds`` [s] (a rig without one: nothing).
+
+        The node calls it after each freshness check, which leaves every valve fresh or centred.
+        """
+
     @abstractmethod
     def poll(self) -> list[Sample]:
         """The samples produced since the last call, oldest first."""
@@ -180,64 +200,3 @@ class HostTimedBackend(Backend):
     @abstractmethod
     def tick(self) -> None:
         """Advance one sample period with the held commands; its sample becomes available to poll()."""
-
-
-class ValveState(enum.Enum):
-    """Freshness of one valve's commands."""
-
-    WAITING = "waiting"
-    """No valid command yet; the valve holds its initial (centre) command."""
-    ACTIVE = "active"
-    """The last valid command is fresh and applied."""
-    CENTRED = "centred"
-    """The last valid command grew older than the timeout; the valve was centred."""
-
-
-class CommandWatchdog:
-    """Tracks the age of each valve's last valid command; names the valves that must be centred.
-
-    Times are integer nanoseconds of one clock (the node's, or the simulation's own).
-
-    Args:
-        joints: valve names.
-        timeout: age [s] beyond which a valve's command is stale.
-    """
-
-    def __init__(self, joints: Sequence[str], timeout: float) -> None:
-        self.joints = tuple(joints)
-        self.timeout = timeout
-        self._last: dict[str, int | None] = dict.fromkeys(self.joints)
-        self._state = dict.fromkeys(self.joints, ValveState.WAITING)
-
-    @property
-    def timeout(self) -> float:
-        """The command timeout [s]."""
-        return self._timeout_ns * 1e-9
-
-    @timeout.setter
-    def timeout(self, seconds: float) -> None:
-        self._timeout_ns = round(seconds * 1e9)
-
-    def fresh(self, joint: str, now_ns: int) -> bool:
-        """Record a valid command for ``joint`` at ``now_ns``; True if the valve's state changed."""
-        self._last[joint] = now_ns
-        changed = self._state[joint] is not ValveState.ACTIVE
-        self._state[joint] = ValveState.ACTIVE
-        return changed
-
-    def expire(self, now_ns: int) -> list[str]:
-        """The active valves whose last command is older than the timeout at ``now_ns`` (now centred)."""
-        stale = [j for j in self.joints if self._state[j] is ValveState.ACTIVE
-                 and now_ns - self._last[j] > self._timeout_ns]  # type: ignore[operator]
-        for j in stale:
-            self._state[j] = ValveState.CENTRED
-        return stale
-
-    def state(self, joint: str) -> ValveState:
-        """The freshness state of ``joint``."""
-        return self._state[joint]
-
-    def age(self, joint: str, now_ns: int) -> float | None:
-        """Age [s] of the last valid command of ``joint`` at ``now_ns``, None before the first."""
-        last = self._last[joint]
-        return None if last is None else (now_ns - last) * 1e-9

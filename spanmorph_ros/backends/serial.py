@@ -7,13 +7,17 @@ CONFIGURE if the sample rate or watchdog differ from the board's defaults and wa
 :class:`~spanmorph_ros.backends.base.Sample` (queued, then ``notify``), a changed held command is
 sent as SET_VALVES at once (DAC counts from volts with the ``dac.*`` parameters, the same section
 joint_pid reports its ``dac_counts`` with; a valve held at 5 V gets the board's own centre count),
-and a HEARTBEAT goes out when nothing else did for ``heartbeat_period``.
+and a HEARTBEAT goes out when nothing else did for ``heartbeat_period``, but only within the node's
+feed lease (:meth:`SerialBackend.keepalive`): a driver whose executor stalls stops feeding the board
+and the board's watchdog centres the valves.
 
-Faults never raise and never stop the thread; each one is reported by :meth:`SerialBackend.health`
-(ERROR, with the reason) and retried:
+The port is opened by :meth:`SerialBackend.start`, in the caller's thread: a port that does not exist
+or cannot be opened then raises :class:`~spanmorph_ros.backends.base.BackendStartError` (the driver
+exits 1). Once started, faults never raise and never stop the thread; each one is reported by
+:meth:`SerialBackend.health` (ERROR, with the reason) and retried:
 
-* the port cannot be opened (missing device, refused baud rate, locked by another process): retried
-  with a backoff doubling from ``backoff_initial`` to ``backoff_max``;
+* the port cannot be reopened (unplugged device, locked by another process): retried with a backoff
+  doubling from ``backoff_initial`` to ``backoff_max``;
 * a read or write error (unplug), no SAMPLE for ``silence_timeout`` (stall), NACK NOT_CONNECTED (the
   board reset), no ACK to CONFIGURE: the link is lost. The valves are centred: a centre SET_VALVES
   is the first frame written after the fault, at once on a port that still takes writes, else as the
@@ -47,7 +51,15 @@ from dataclasses import dataclass
 
 import serial
 
-from spanmorph_ros.backends.base import CENTRE_V, Backend, BackendHealth, Declare, Level, Sample
+from spanmorph_ros.backends.base import (
+    CENTRE_V,
+    Backend,
+    BackendHealth,
+    BackendStartError,
+    Declare,
+    Level,
+    Sample,
+)
 from spanmorph_ros.core.config import ConfigError, build, param
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.plant.rig import JOINTS, MUSCLES
@@ -156,6 +168,10 @@ class _LinkLost(Exception):
     """The port failed (I/O error) or the session is beyond repair: close it and reopen."""
 
 
+class _NoPort(Exception):
+    """The port cannot be opened; the message says why."""
+
+
 class SerialBackend(Backend):
     """The board on a serial line (see the module docstring). Build it with :func:`create`.
 
@@ -194,6 +210,7 @@ class SerialBackend(Backend):
         self._host_id = 0
         self._tx_seq = self._rng.randrange(256)  # "the host starts anywhere" (spec §2)
         self._last_tx = 0.0
+        self._lease_until = 0.0  # monotonic [s] until which the node vouches for the held commands
         self._next_hello = 0.0
         self._give_up = 0.0
         self._configure_seq = 0
@@ -214,10 +231,23 @@ class SerialBackend(Backend):
     # --- the node's side (executor thread) ------------------------------------------------------
 
     def start(self, notify: Callable[[], None]) -> None:
-        """Start the I/O thread; ``notify()`` is called from it when samples are queued or health changes."""
+        """Open the port and start the I/O thread; ``notify()`` is called from it on samples or health.
+
+        Raises:
+            BackendStartError: the port does not exist or cannot be opened (the message names it).
+        """
+        try:
+            port = self._open()
+        except _NoPort as exc:
+            self._state = LinkState.CLOSED
+            raise BackendStartError(str(exc)) from None
         self._notify = notify
-        self._thread = threading.Thread(target=self._run, name="serial-backend", daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(port,), name="serial-backend", daemon=True)
         self._thread.start()
+
+    def keepalive(self, seconds: float) -> None:
+        """Let the I/O thread feed the board (HEARTBEAT) for ``seconds`` [s] from now."""
+        self._lease_until = time.monotonic() + seconds
 
     def _apply(self, index: int) -> None:
         if not self._dirty:
@@ -315,9 +345,14 @@ class SerialBackend(Backend):
 
     # --- the I/O thread -------------------------------------------------------------------------
 
-    def _run(self) -> None:
+    def _run(self, port: serial.Serial | None) -> None:
+        """The I/O thread, from the port :meth:`start` opened."""
         while not self._stop.is_set():
-            port = self._open()
+            if port is None:
+                try:
+                    port = self._open()
+                except _NoPort as exc:
+                    self._report(str(exc))
             if port is not None:
                 try:
                     self._session(port)
@@ -332,11 +367,17 @@ class SerialBackend(Backend):
                         port.close()
                     except IO_ERRORS:
                         pass
+                    port = None
             if not self._stop.is_set():
                 self._stop.wait(self._backoff)
                 self._backoff = min(2 * self._backoff, self.params.backoff_max)
 
-    def _open(self) -> serial.Serial | None:
+    def _open(self) -> serial.Serial:
+        """Open the port.
+
+        Raises:
+            _NoPort: it cannot be opened (the message names port, baud rate and reason).
+        """
         p = self.params
         self._state = LinkState.OPENING
         try:
@@ -344,8 +385,7 @@ class SerialBackend(Backend):
                                  exclusive=True)
         except (*IO_ERRORS, ValueError) as exc:
             pending = "; a centre SET_VALVES will be the first frame" if self._centre_due else ""
-            self._report(f"cannot open {p.port} at {p.baudrate} baud: {exc}{pending}")
-            return None
+            raise _NoPort(f"cannot open {p.port} at {p.baudrate} baud: {exc}{pending}") from None
         with self._port_lock:
             self._port = port
         return port
@@ -412,7 +452,7 @@ class SerialBackend(Backend):
                            for v, c in zip(self._held, self._centre, strict=True))
             self._send(port, SetValves(counts))
             self._applied = tuple(self._dac.volts(c) for c in counts)
-        elif now - self._last_tx >= self.params.heartbeat_period:
+        elif now - self._last_tx >= self.params.heartbeat_period and now < self._lease_until:
             self._send(port, Heartbeat())
 
     def _no_answer(self, now: float) -> str:

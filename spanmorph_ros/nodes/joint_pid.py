@@ -5,11 +5,30 @@ one :class:`~spanmorph_ros.core.pid.Pid` step with dt taken from consecutive sta
 runs on sim time and on bag replay alike) and publishes the valve command (volts and DAC code)
 and the controller's PidState, stamped with the feedback's stamp.
 
-Watchdog: a timer on the node clock centres the valve (``pid.u_center``) whenever the latest
-feedback or target is older than ``watchdog_timeout``, resets the PID (no stale integral on
-recovery) and raises an ERROR diagnostic; control and OK return with fresh data. Before the
-first feedback and target the valve is centred too, with a WARN. A non-finite input holds the
-last output (see the core) and reports WARN with the fault count. On shutdown the centre is sent.
+Watchdog (:class:`~spanmorph_ros.core.freshness.Freshness`): the valve is centred
+(``pid.u_center``) whenever the latest *usable* feedback or target is older than
+``watchdog_timeout``; the PID is reset (no stale integral on recovery) and an ERROR diagnostic
+raised; control and OK return with fresh data. Before the first feedback and target the valve is
+centred too, with a WARN. The ages and the check timer (``watchdog_rate``) are on the steady clock
+whatever ``use_sim_time`` says, so the centre command goes out within ``watchdog_timeout`` + one
+check period of wall time also on sim time with a /clock that stops or never comes (the PID's dt
+still comes from the stamps). On shutdown the centre is sent.
+
+Usable inputs, the rest is refused with a WARN for ``ISSUE_HOLD`` s that names it (and never
+refreshes the watchdog):
+
+* a JointState is read whole or not at all (:func:`~spanmorph_ros.ros.convert.check_joint_state`:
+  one position per name, velocity and effort empty or one per name, no repeated name); one
+  without this joint is refused too;
+* a target must be finite: a NaN or infinite one is refused and the last usable target stays in
+  use until it goes stale (so a NaN-only stream ends in the centre and ERROR). A target outside
+  the joint's limits (``geometry.shoulder_range`` / ``geometry.elbow_range``, the limits the IK
+  works to, beyond its slack) is clamped to the limit, with a WARN naming the joint and the value:
+  the choice of the IK's clamp policy, so a target just past a stop drives the joint to the stop
+  instead of dropping control;
+* non-finite feedback (a potentiometer reading outside the ADC range) still runs a PID step,
+  which holds the last output (see the core; WARN with the fault count), but does not refresh the
+  watchdog: the valve is centred once it lasts ``watchdog_timeout``.
 """
 
 from __future__ import annotations
@@ -20,6 +39,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -27,8 +47,10 @@ from spanmorph_msgs.msg import PidState, ValveCommand
 
 from spanmorph_ros.core.config import ConfigError, param
 from spanmorph_ros.core.dac import Dac, DacParams
+from spanmorph_ros.core.freshness import Freshness, State
+from spanmorph_ros.core.kinematics import _ANGLE_TOL, KinematicsParams
 from spanmorph_ros.core.pid import Pid, PidParams
-from spanmorph_ros.ros.convert import JointLookupError, joint_position, stamp_ns
+from spanmorph_ros.ros.convert import JointLookupError, MalformedJointState, joint_position, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
@@ -43,15 +65,17 @@ from spanmorph_ros.ros.topics import (
 
 STATUS = "control"
 """Name of this node's diagnostic status (shown as ``<node name>: control``)."""
+ISSUE_HOLD = 1.0
+"""How long a refused or clamped input keeps the status at WARN (at least), naming it [s]."""
 
 
 @dataclass(frozen=True)
 class WatchdogParams:
     """Input-freshness watchdog (ROS parameters ``watchdog_timeout``, ``watchdog_rate``)."""
 
-    timeout: float = param(0.1, "age of the latest feedback or target beyond which the valve is centred",
-                           unit="s", lo=0.005, hi=10.0)
-    rate: float = param(50.0, "rate of the freshness check (node clock)", unit="Hz", lo=1.0, hi=1000.0)
+    timeout: float = param(0.1, "age of the latest usable feedback or target beyond which the valve is "
+                           "centred (steady clock)", unit="s", lo=0.005, hi=10.0)
+    rate: float = param(50.0, "rate of the freshness check (steady clock)", unit="Hz", lo=1.0, hi=1000.0)
 
 
 class JointPid(Node):
@@ -63,19 +87,21 @@ class JointPid(Node):
         self._pid = Pid(bind(self, PidParams, "pid.", self._retune).value)
         self._dac = Dac(bind(self, DacParams, "dac.", self._set_dac).value)
         self._watchdog = bind(self, WatchdogParams, "watchdog_", self._set_watchdog).value
+        self._limits = self._joint_limits(bind(self, KinematicsParams, "geometry.", self._set_geometry).value)
         self._health = Health(self, hardware_id=self.joint)
         self._status: tuple[int, str] | None = None
         self._command_pub = self.create_publisher(ValveCommand, VALVE_COMMAND.format(joint=self.joint),
                                                   PUBLISH_DEPTH)
         self._state_pub = self.create_publisher(PidState, PID_STATE.format(joint=self.joint), PUBLISH_DEPTH)
-        self._target = math.nan
-        self._target_rx: int | None = None  # node-clock ns of the latest target / feedback
-        self._feedback_rx: int | None = None
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._fresh = Freshness((JOINTS_STATE, JOINTS_TARGET), self._watchdog.timeout, self._now)
+        self._target = math.nan  # the latest usable target [rad], clamped to the joint's limits
+        self._issue: tuple[str, int] | None = None  # the latest refused or clamped input, steady ns
         self._prev_stamp: int | None = None  # stamp [ns] of the feedback of the last PID step
         self._safe = True  # valve centred by the watchdog (or not yet started)
         self.create_subscription(JointState, JOINTS_TARGET, self._on_target, 10)
         self.create_subscription(JointState, JOINTS_STATE, self._on_state, 10)
-        self._timer = self.create_timer(1.0 / self._watchdog.rate, self._watchdog_trips)
+        self._timer = self.create_timer(1.0 / self._watchdog.rate, self._watchdog_trips, clock=self._steady)
 
     def _declare_joint(self) -> str:
         choices = ", ".join(ACTIVE_JOINTS)
@@ -98,24 +124,50 @@ class JointPid(Node):
     def _set_watchdog(self, params: WatchdogParams) -> None:
         if params.rate != self._watchdog.rate:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / params.rate, self._watchdog_trips)
+            self._timer = self.create_timer(1.0 / params.rate, self._watchdog_trips, clock=self._steady)
+        self._fresh.timeout = params.timeout
         self._watchdog = params
+
+    def _set_geometry(self, params: KinematicsParams) -> None:
+        self._limits = self._joint_limits(params)
+
+    def _joint_limits(self, params: KinematicsParams) -> tuple[float, float]:
+        """[min, max] of this joint [rad]: ``geometry.<joint>_range``."""
+        return getattr(params, f"{self.joint}_range")
 
     # --- inputs ---------------------------------------------------------------------------------
 
-    def _on_target(self, msg: JointState) -> None:
+    def _read(self, topic: str, msg: JointState) -> float | None:
+        """This joint's position [rad] in ``msg``, or None (noted) if the message is refused."""
         try:
-            self._target = joint_position(msg, self.joint)
-        except JointLookupError:
-            return  # not a target for this joint; its age keeps growing
-        self._target_rx = self._now()
+            return joint_position(msg, self.joint)
+        except (MalformedJointState, JointLookupError) as exc:
+            self._note(f"{topic} refused: {exc}")
+            return None
+
+    def _on_target(self, msg: JointState) -> None:
+        target = self._read(JOINTS_TARGET, msg)
+        if target is None:
+            return
+        if not math.isfinite(target):
+            self._note(f"{JOINTS_TARGET} refused: {self.joint} target {target} rad is not finite")
+            return
+        lo, hi = self._limits
+        if not lo - _ANGLE_TOL <= target <= hi + _ANGLE_TOL:
+            clamped = min(max(target, lo), hi)
+            self._note(f"{JOINTS_TARGET} {self.joint} target {target:.6g} rad ({math.degrees(target):.6g} "
+                       f"deg) beyond its limits [{math.degrees(lo):g}, {math.degrees(hi):g}] deg: clamped to "
+                       f"{math.degrees(clamped):g} deg")
+            target = clamped
+        self._target = target
+        self._fresh.fresh(JOINTS_TARGET)
 
     def _on_state(self, msg: JointState) -> None:
-        try:
-            measurement = joint_position(msg, self.joint)
-        except JointLookupError:
+        measurement = self._read(JOINTS_STATE, msg)
+        if measurement is None:
             return
-        self._feedback_rx = self._now()
+        if math.isfinite(measurement):
+            self._fresh.fresh(JOINTS_STATE)
         if self._watchdog_trips():
             return
         stamp = stamp_ns(msg.header.stamp)
@@ -135,20 +187,27 @@ class JointPid(Node):
         else:
             self._report(OK, "controlling")
 
+    def _note(self, issue: str) -> None:
+        """Remember a refused or clamped input: the status names it for ISSUE_HOLD s, at least WARN."""
+        self._issue = (issue, self._now())
+        if self._status is not None:
+            self._report(*self._status)
+
     # --- watchdog -------------------------------------------------------------------------------
 
     def _watchdog_trips(self) -> bool:
-        """Centre the valve and report if an input is missing or too old; True if so."""
-        now = self._now()
+        """Centre the valve and report if an input is missing or stale; True if so."""
+        self._fresh.expire()
         timeout = self._watchdog.timeout
         problems = []
         level = OK
-        for topic, rx in ((JOINTS_STATE, self._feedback_rx), (JOINTS_TARGET, self._target_rx)):
-            if rx is None:
+        for topic in (JOINTS_STATE, JOINTS_TARGET):
+            state = self._fresh.state(topic)
+            if state is State.WAITING:
                 problems.append(f"waiting for {topic}")
                 level = max(level, WARN)
-            elif (now - rx) * 1e-9 > timeout:
-                problems.append(f"{topic} stale for {(now - rx) * 1e-9:.3f} s (timeout {timeout:g} s)")
+            elif state is State.STALE:
+                problems.append(f"{topic} stale for {self._fresh.age(topic):.3f} s (timeout {timeout:g} s)")
                 level = ERROR
         if not problems:
             return False
@@ -163,7 +222,8 @@ class JointPid(Node):
     # --- outputs --------------------------------------------------------------------------------
 
     def _now(self) -> int:
-        return self.get_clock().now().nanoseconds
+        """Steady time [ns]: the watchdog's age source."""
+        return self._steady.now().nanoseconds
 
     def _publish_command(self, volts: float) -> None:
         msg = ValveCommand(valve=self.joint, volts=volts, dac_counts=self._dac.code(volts))
@@ -179,9 +239,16 @@ class JointPid(Node):
         self._state_pub.publish(msg)
 
     def _report(self, level: int, message: str) -> None:
-        if self._status == (level, message):
+        """Set the status ``level``, ``message``; at least WARN, naming it, ISSUE_HOLD s after an issue."""
+        if self._status == (level, message) and self._issue is None:
             return
         self._status = (level, message)
+        if self._issue is not None:
+            issue, at = self._issue
+            if self._now() - at <= ISSUE_HOLD * 1e9:
+                level, message = max(level, WARN), f"{message}; {issue}"
+            else:
+                self._issue = None
         self._health.set(STATUS, level, message, {"joint": self.joint, "held_updates": self._pid.fault_count,
                                                   "watchdog_timeout": self._watchdog.timeout})
 

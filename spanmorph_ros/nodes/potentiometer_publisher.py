@@ -7,9 +7,12 @@ reading outside the ADC range is published as NaN (the PID then holds its output
 
 Diagnostics (status ``<node>: potentiometers``): OK with the measured sample rate; WARN while
 waiting for the first sample, and for ``raw_rate_window`` after a reading at an ADC rail,
-outside the ADC range, of an uncalibrated joint or a malformed sample; ERROR when no sample
-arrived for ``raw_timeout``. SPAU pressures are not converted here (the valve driver publishes
-FluidPressure).
+outside the ADC range, of an uncalibrated joint or a malformed sample (as many counts as joint
+names, else refused whole: nothing is published for it); ERROR when no well-formed sample arrived
+for ``raw_timeout``. Sample ages, the rate and the check timer are on the steady clock whatever
+``use_sim_time`` says (:mod:`spanmorph_ros.core.freshness`), so the ERROR comes within
+``raw_timeout`` + one check period also on sim time without /clock. SPAU pressures are not
+converted here (the valve driver publishes FluidPressure).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import RawSample
@@ -31,6 +35,7 @@ from spanmorph_ros.core.calibration import (
     PotentiometerParams,
 )
 from spanmorph_ros.core.config import param
+from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.ros.convert import joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
@@ -47,9 +52,10 @@ WRIST, WRIST_FOLLOWS = ALL_JOINTS[2], ACTIVE_JOINTS[1]
 class MonitorParams:
     """Health of the raw sample stream (ROS parameters ``raw_timeout`` ...)."""
 
-    timeout: float = param(0.1, "age of the latest raw sample beyond which ERROR is reported", unit="s",
-                           lo=0.005, hi=60.0)
-    check_rate: float = param(20.0, "rate of the freshness check (node clock)", unit="Hz", lo=1.0, hi=1000.0)
+    timeout: float = param(0.1, "age of the latest well-formed raw sample beyond which ERROR is reported "
+                           "(steady clock)", unit="s", lo=0.005, hi=60.0)
+    check_rate: float = param(20.0, "rate of the freshness check (steady clock)", unit="Hz", lo=1.0,
+                              hi=1000.0)
     rate_window: float = param(1.0, "window of the sample-rate measurement, and how long a reading "
                                "problem keeps the WARN", unit="s", lo=0.1, hi=60.0)
 
@@ -65,15 +71,16 @@ class PotentiometerPublisher(Node):
         self._filters = {name: AngleFilter(self._filter_params) for name in self._pots}
         self._monitor = bind(self, MonitorParams, "raw_", self._set_monitor).value
         self._health = Health(self, hardware_id="potentiometers")
-        self._arrivals: deque[int] = deque()  # node-clock ns of the samples in the rate window
-        self._last_rx = 0  # node-clock ns of the latest sample
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._fresh = Freshness((RIG_RAW,), self._monitor.timeout, self._now)
+        self._arrivals: deque[int] = deque()  # steady ns of the samples in the rate window
         self._epoch: int | None = None  # stamp [ns] of the first sample, the filters' time origin
         self._issue: str | None = None  # the latest reading problem and when it happened
         self._issue_at = 0
         self._counts = {"samples": 0, "rail_readings": 0, "invalid_readings": 0}
         self._pub = self.create_publisher(JointState, JOINTS_STATE, PUBLISH_DEPTH)
         self.create_subscription(RawSample, RIG_RAW, self._on_raw, 10)
-        self._timer = self.create_timer(1.0 / self._monitor.check_rate, self._check)
+        self._timer = self.create_timer(1.0 / self._monitor.check_rate, self._check, clock=self._steady)
 
     @staticmethod
     def _potentiometers(params: PotentiometerParams) -> dict[str, Potentiometer]:
@@ -90,7 +97,8 @@ class PotentiometerPublisher(Node):
     def _set_monitor(self, params: MonitorParams) -> None:
         if params.check_rate != self._monitor.check_rate:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / params.check_rate, self._check)
+            self._timer = self.create_timer(1.0 / params.check_rate, self._check, clock=self._steady)
+        self._fresh.timeout = params.timeout
         self._monitor = params
 
     # --- samples --------------------------------------------------------------------------------
@@ -98,11 +106,12 @@ class PotentiometerPublisher(Node):
     def _on_raw(self, msg: RawSample) -> None:
         now = self._now()
         self._arrivals.append(now)
-        self._last_rx = now
         self._counts["samples"] += 1
         if len(msg.joints) != len(msg.pot_counts):
-            self._note(now, f"malformed sample: {len(msg.joints)} joints, {len(msg.pot_counts)} counts")
+            self._note(now, f"malformed sample: {len(msg.joints)} joints, {len(msg.pot_counts)} counts; "
+                       "refused")
             return
+        self._fresh.fresh(RIG_RAW)
         stamp = stamp_ns(msg.header.stamp)
         if self._epoch is None:
             self._epoch = stamp
@@ -149,18 +158,23 @@ class PotentiometerPublisher(Node):
             arrivals.popleft()
         rate = (len(arrivals) - 1) / ((arrivals[-1] - arrivals[0]) * 1e-9) if len(arrivals) > 1 else 0.0
         values = {"rate_hz": f"{rate:.1f}", **self._counts}
-        if not self._counts["samples"]:
-            self._health.set(STATUS, WARN, f"waiting for {RIG_RAW}", values)
-        elif (age := (now - self._last_rx) * 1e-9) > self._monitor.timeout:
-            self._health.set(STATUS, ERROR, f"no {RIG_RAW} sample for {age:.3f} s "
-                             f"(timeout {self._monitor.timeout:g} s)", values)
-        elif self._issue is not None and now - self._issue_at <= window:
-            self._health.set(STATUS, WARN, self._issue, values)
+        self._fresh.expire()
+        state = self._fresh.state(RIG_RAW)
+        recent = self._issue if self._issue is not None and now - self._issue_at <= window else None
+        issue = f"; {recent}" if recent is not None else ""
+        if state is State.WAITING:
+            self._health.set(STATUS, WARN, f"waiting for {RIG_RAW}{issue}", values)
+        elif state is State.STALE:
+            self._health.set(STATUS, ERROR, f"no {RIG_RAW} sample for {self._fresh.age(RIG_RAW):.3f} s "
+                             f"(timeout {self._monitor.timeout:g} s){issue}", values)
+        elif recent is not None:
+            self._health.set(STATUS, WARN, recent, values)
         else:
             self._health.set(STATUS, OK, f"{rate:.1f} Hz", values)
 
     def _now(self) -> int:
-        return self.get_clock().now().nanoseconds
+        """Steady time [ns]: the age source of the raw freshness and the rate."""
+        return self._steady.now().nanoseconds
 
 
 def main() -> None:

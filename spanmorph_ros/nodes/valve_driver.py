@@ -1,34 +1,45 @@
 """valve_driver: /valve/<joint>/command in; /rig/raw, /rig/pressure/<muscle> (and /clock) out.
 
 The node adapts a backend (:mod:`spanmorph_ros.backends`; parameter ``backend``, read-only) to
-ROS. Every valid ValveCommand (``volts``; NaN or outside 0-10 V is refused and the valve keeps
-its last good command) is held until the next one. Every sample becomes one
-spanmorph_msgs/RawSample on /rig/raw (ADC counts, ``mcu_time_us`` the device clock, ``seq`` its
-sample counter) and one sensor_msgs/FluidPressure per muscle on /rig/pressure/<muscle>
-(absolute Pa, decoded from the counts with ``calibration.pressure.*`` as the hardware's
-readings would be; variance 0, unknown).
+ROS. Every valid ValveCommand is held until the next one. Refused, with a WARN, and the valve keeps
+its last good command: ``volts`` NaN, infinite or outside 0-10 V, and a ``valve`` field that is not
+the topic's valve (another valve's name, or empty: a command applies only to the valve it names).
+Every sample becomes one spanmorph_msgs/RawSample on /rig/raw (ADC counts, ``mcu_time_us`` the
+device clock, ``seq`` its sample counter) and one sensor_msgs/FluidPressure per muscle on
+/rig/pressure/<muscle> (absolute Pa, decoded from the counts with ``calibration.pressure.*`` as
+the hardware's readings would be; variance 0, unknown).
 
-Timing with the sim backend: by default a wall timer steps the plant every sample period
+Timing with the sim backend: by default a steady-clock timer steps the plant every sample period
 (real time) and samples are stamped with the node clock. With ``sim.publish_clock`` the node is
-the clock of the graph: the wall timer runs every period / ``sim.real_time_factor``, each step
-publishes /clock (sim time = plant time, from 0) and stamps its samples with that time, and
-command ages are measured on it; run every node with ``use_sim_time``.
+the clock of the graph: the timer runs every period / ``sim.real_time_factor``, each step
+publishes /clock (sim time = plant time, from 0) and stamps its samples with that time; run every
+node with ``use_sim_time``.
 
 Safety: a valve whose last valid command is older than ``command_timeout`` is centred (5 V)
-with an ERROR diagnostic, and recovers with the next valid command (refused commands do not
-count); before its first command a valve holds its initial (centre) command, with a WARN. A
-backend fault (e.g. the plant's pressure limit) centres the valves and reports ERROR; /clock
-keeps running. ``shutdown()`` centres every valve and closes the backend.
+with an ERROR diagnostic (published at once), and recovers with the next valid command (refused
+commands do not count); before its first command a valve holds its initial (centre) command, with
+a WARN. Command ages and the check (every sample period) are on the steady clock whatever
+``use_sim_time`` or ``sim.publish_clock`` say (:mod:`spanmorph_ros.core.freshness`): the valves
+are centred within ``command_timeout`` + one sample period of wall time, also on sim time with a
+/clock that stops or never comes (``command_timeout`` is wall time: with ``sim.real_time_factor``
+below 1 commands come less often and it must cover several slowed periods). Each check renews the
+backend's feed lease (``command_timeout``): the board is fed only while the check runs. A backend
+fault (e.g. the plant's pressure limit) centres the valves and reports ERROR; /clock keeps
+running. ``shutdown()`` centres every valve and closes the backend. A serial port that does not
+exist or cannot be opened at start ends the node with exit code 1 and one line naming the port
+(``spanmorph bringup`` then stops the graph and exits 1); a port lost while running is a backend
+fault: valves centred, reconnects with a backoff.
 
-Diagnostics (``<node>: backend``, ``: sampling``, ``: valves``): the backend's own health, the
-sample rate (and real-time factor) measured on the wall clock, and per valve its state, held
-command and refused commands.
+Diagnostics (``<node>: backend``, ``: sampling``, ``: valves``, refreshed every second of steady
+time): the backend's own health, the sample rate (and real-time factor) measured on the steady
+clock, and per valve its state, held command and refused commands.
 """
 
 from __future__ import annotations
 
 import importlib
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -40,9 +51,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import FluidPressure
 from spanmorph_msgs.msg import RawSample, ValveCommand
 
-from spanmorph_ros.backends.base import BACKENDS, Backend, CommandWatchdog, HostTimedBackend, ValveState
+from spanmorph_ros.backends.base import BACKENDS, Backend, BackendStartError, HostTimedBackend
 from spanmorph_ros.core.calibration import CountsOutOfRange, PressureParams, PressureSensor
 from spanmorph_ros.core.config import ConfigError, iter_specs, param
+from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.core.plant.valve import InvalidCommand
 from spanmorph_ros.ros.convert import ns_stamp
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
@@ -55,13 +67,15 @@ T = TypeVar("T")
 STATUS_BACKEND, STATUS_SAMPLING, STATUS_VALVES = "backend", "sampling", "valves"
 """Names of this node's diagnostic statuses (shown as ``<node name>: <status>``)."""
 REFRESH_PERIOD = 1.0
-"""Wall-clock period of the diagnostic refresh and of the rate measurement [s]."""
+"""Steady-clock period of the diagnostic refresh and of the rate measurement [s]."""
 MAX_CATCH_UP = 10
 """Most sample periods one wake-up of the sampling loop steps to catch up with its wall schedule;
 a larger backlog is dropped (the simulation then runs behind real time, reported as slow)."""
 SLOW_FRACTION = 0.9
 """A measured sample rate below this fraction of the configured one reports WARN."""
 U32 = 0xFFFF_FFFF
+VALVE_STATES = {State.WAITING: "waiting", State.FRESH: "active", State.STALE: "centred"}
+"""A valve's command freshness as its diagnostic ``<joint>.state`` value."""
 
 
 @dataclass(frozen=True)
@@ -71,7 +85,7 @@ class DriverParams:
     sample_rate: int = param(100, "sensor sample rate: the simulation's sample period, the rate asked of "
                              "the board (read-only)", unit="Hz", lo=1, hi=1000)
     command_timeout: float = param(0.1, "age of a valve's last valid command beyond which the valve is "
-                                   "centred (5 V)", unit="s", lo=0.001, hi=10.0)
+                                   "centred (5 V), on the steady clock", unit="s", lo=0.001, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -101,7 +115,9 @@ class ValveDriver(Node):
         if publish_clock and self._sim is None:
             raise ConfigError("sim.publish_clock", f"needs a simulated backend; backend {backend_name!r} "
                               "runs on the rig's own clock", f"parameters of node {self.get_name()}")
-        self._watchdog = CommandWatchdog(self.backend.joints, self._params.command_timeout)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._watchdog = Freshness(self.backend.joints, self._params.command_timeout,
+                                   lambda: self._steady.now().nanoseconds)
         self._rejected = dict.fromkeys(self.backend.joints, 0)
         self._refusal: dict[str, str | None] = dict.fromkeys(self.backend.joints)  # latest, until a good one
         self._invalid_pressure = 0
@@ -116,15 +132,14 @@ class ValveDriver(Node):
         for joint in self.backend.joints:
             self.create_subscription(ValveCommand, VALVE_COMMAND.format(joint=joint),
                                      lambda msg, j=joint: self._on_command(j, msg), 10)
-        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._samples = 0
-        self._window = (self._wall.now().nanoseconds, 0, 0)  # (wall ns, samples, sim ns) at its start
+        self._window = (self._steady.now().nanoseconds, 0, 0)  # (steady ns, samples, sim ns) at its start
         self._wake = self.create_guard_condition(self._service)
         self.backend.start(self._wake.trigger)
-        self._steps = 0  # host-timed backend: steps taken, and the schedule's (wall ns, steps) origin
+        self._steps = 0  # host-timed backend: steps taken, and the schedule's (steady ns, steps) origin
         self._anchor = (0, 0)
         self._step_timer = self._start_stepping()
-        self.create_timer(REFRESH_PERIOD, self._refresh, clock=self._wall)
+        self.create_timer(REFRESH_PERIOD, self._refresh, clock=self._steady)
         self.add_on_set_parameters_callback(self._refuse_read_only)  # after declaring: rclpy calls it then
         self._report_valves()
         self._report_backend()
@@ -177,12 +192,12 @@ class ValveDriver(Node):
         self._pressure = PressureSensor("pressure", params)
 
     def _start_stepping(self) -> Any:
-        """(Re)start the wall timer of the sampling loop, with a fresh schedule from now."""
-        self._anchor = (self._wall.now().nanoseconds, self._steps)
+        """(Re)start the steady timer of the sampling loop (and command check), fresh schedule from now."""
+        self._anchor = (self._steady.now().nanoseconds, self._steps)
         if self._sim is not None:
             period = self._sim.period_ns * 1e-9 / self._factor()
-            return self.create_timer(period, self._step, clock=self._wall)
-        return self.create_timer(1.0 / self._params.sample_rate, self._expire, clock=self._wall)
+            return self.create_timer(period, self._step, clock=self._steady)
+        return self.create_timer(1.0 / self._params.sample_rate, self._expire, clock=self._steady)
 
     def _factor(self) -> float:
         """Simulated seconds per wall second: ``sim.real_time_factor`` with /clock, else 1."""
@@ -190,25 +205,35 @@ class ValveDriver(Node):
 
     # --- commands -------------------------------------------------------------------------------
 
-    def _now(self) -> int:
-        """The driver's time [ns]: sim time when it publishes /clock, else the node clock."""
+    def _stamp_ns(self) -> int:
+        """Header stamp time [ns]: sim time when the driver publishes /clock, else the node clock."""
         return self._sim_ns if self._clock_pub else self.get_clock().now().nanoseconds
 
     def _on_command(self, joint: str, msg: ValveCommand) -> None:
-        try:
-            self.backend.command(joint, msg.volts)
-        except InvalidCommand as exc:
+        refusal = self._apply(joint, msg)
+        if refusal is not None:
             self._rejected[joint] += 1
-            first, self._refusal[joint] = self._refusal[joint] is None, str(exc)
+            first, self._refusal[joint] = self._refusal[joint] is None, refusal
             if first:
                 self._report_valves()
             return
-        changed = self._watchdog.fresh(joint, self._now())
+        changed = self._watchdog.fresh(joint)
         if self._refusal[joint] is not None:
             self._refusal[joint] = None
             changed = True
         if changed:
             self._report_valves()
+
+    def _apply(self, joint: str, msg: ValveCommand) -> str | None:
+        """Hold ``msg`` on the valve of ``joint``; the reason if it is refused, else None."""
+        if msg.valve != joint:
+            return (f"{VALVE_COMMAND.format(joint=joint)} carried a command for valve {msg.valve!r}, not "
+                    f"{joint!r}: refused; the last good command is held")
+        try:
+            self.backend.command(joint, msg.volts)
+        except InvalidCommand as exc:
+            return str(exc)
+        return None
 
     # --- sampling -------------------------------------------------------------------------------
 
@@ -216,7 +241,7 @@ class ValveDriver(Node):
         """Take the host-timed backend's steps due by the wall schedule (catching up at most MAX_CATCH_UP)."""
         sim = self._sim
         assert sim is not None  # this timer runs only with a host-timed backend
-        now = self._wall.now().nanoseconds
+        now = self._steady.now().nanoseconds
         wall0, steps0 = self._anchor
         due = round((now - wall0) * self._factor() / sim.period_ns) - (self._steps - steps0)
         if due > MAX_CATCH_UP:  # too far behind: give up the backlog, keep the schedule from now
@@ -234,12 +259,13 @@ class ValveDriver(Node):
             self._publish_samples()
 
     def _expire(self) -> None:
-        """Centre the valves whose last valid command is older than ``command_timeout``."""
-        stale = self._watchdog.expire(self._now())
+        """Centre the valves whose last valid command is older than ``command_timeout``; renew the feed."""
+        stale = self._watchdog.expire()
         for joint in stale:
             self.backend.centre(joint)
+        self.backend.keepalive(self._params.command_timeout)
         if stale:
-            self._report_valves()
+            self._report_valves(urgent=True)
 
     def _service(self) -> None:
         """The backend notified: publish what it queued, report its health if that changed."""
@@ -252,7 +278,7 @@ class ValveDriver(Node):
             return
         joints, muscles = list(self.backend.joints), list(self.backend.muscles)
         for s in samples:
-            stamp = ns_stamp(self._now())
+            stamp = ns_stamp(self._stamp_ns())
             raw = RawSample(mcu_time_us=s.time_us, seq=s.seq & U32, joints=joints, pot_counts=s.pot_counts,
                             muscles=muscles, pressure_counts=s.pressure_counts)
             raw.header.stamp = stamp
@@ -271,7 +297,7 @@ class ValveDriver(Node):
     # --- diagnostics ----------------------------------------------------------------------------
 
     def _refresh(self) -> None:
-        """Once per REFRESH_PERIOD of wall time: every status with fresh values."""
+        """Once per REFRESH_PERIOD of steady time: every status with fresh values."""
         self._report_backend(force=True)
         self._report_valves()
         self._report_sampling()
@@ -283,7 +309,7 @@ class ValveDriver(Node):
             self._health.set(STATUS_BACKEND, int(h.level), h.message, h.values)
 
     def _report_sampling(self) -> None:
-        now = self._wall.now().nanoseconds
+        now = self._steady.now().nanoseconds
         t0, n0, sim0 = self._window
         self._window = (now, self._samples, self._sim_ns)
         wall = (now - t0) * 1e-9
@@ -305,19 +331,19 @@ class ValveDriver(Node):
         else:
             self._health.set(STATUS_SAMPLING, OK, f"{rate:.1f} Hz{achieved}", values)
 
-    def _report_valves(self) -> None:
-        now = self._now()
+    def _report_valves(self, urgent: bool = False) -> None:
+        """Set the valves status; published at once if its level changed or ``urgent`` (a valve centred)."""
         level = OK
         parts = []
         values: dict[str, object] = {"command_timeout_s": f"{self._watchdog.timeout:g}"}
         for joint, held in zip(self.backend.joints, self.backend.held, strict=True):
             state = self._watchdog.state(joint)
-            age = self._watchdog.age(joint, now)
-            if state is ValveState.WAITING:
+            age = self._watchdog.age(joint)
+            if state is State.WAITING:
                 level = max(level, WARN)
                 parts.append(f"{joint}: waiting for {VALVE_COMMAND.format(joint=joint)}, "
                              f"holding {held:.3f} V")
-            elif state is ValveState.CENTRED:
+            elif state is State.STALE:
                 level = ERROR
                 parts.append(f"{joint}: centred, no valid command for {age:.3f} s "
                              f"(timeout {self._watchdog.timeout:g} s)")
@@ -326,10 +352,10 @@ class ValveDriver(Node):
             if self._refusal[joint] is not None:
                 level = max(level, WARN)
                 parts.append(self._refusal[joint])
-            values.update({f"{joint}.state": state.value, f"{joint}.command_v": f"{held:.4f}",
+            values.update({f"{joint}.state": VALVE_STATES[state], f"{joint}.command_v": f"{held:.4f}",
                            f"{joint}.rejected": self._rejected[joint],
                            f"{joint}.command_age_s": "-" if age is None else f"{age:.3f}"})
-        self._health.set(STATUS_VALVES, level, "; ".join(parts), values)
+        self._health.set(STATUS_VALVES, level, "; ".join(parts), values, urgent)
 
     def shutdown(self) -> None:
         """Centre every valve and close the backend (called by the runner)."""
@@ -338,8 +364,16 @@ class ValveDriver(Node):
 
 
 def main() -> None:
-    """Entry point: ``python -m spanmorph_ros.nodes.valve_driver --ros-args --params-file <rig.yaml>``."""
-    raise SystemExit(run(lambda: ValveDriver()))
+    """Entry point: ``python -m spanmorph_ros.nodes.valve_driver --ros-args --params-file <rig.yaml>``.
+
+    Exit code 1, with one line, when the backend cannot reach the rig at start (see the module doc).
+    """
+    try:
+        code = run(lambda: ValveDriver())
+    except BackendStartError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        code = 1
+    raise SystemExit(code)
 
 
 if __name__ == "__main__":

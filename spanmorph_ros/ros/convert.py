@@ -1,4 +1,9 @@
-"""Message helpers: sensor_msgs/JointState by joint name, and header stamps as integer nanoseconds."""
+"""Message helpers: sensor_msgs/JointState by joint name, and header stamps as integer nanoseconds.
+
+A JointState is read whole or not at all: :func:`check_joint_state` refuses one whose arrays do not
+line up with its names (positions of another length, velocities or efforts non-empty and of
+another length, a name given twice), and :func:`joint_position` reads only a message that passes.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,11 @@ _NS = 1_000_000_000
 
 
 class JointLookupError(ValueError):
-    """A JointState does not carry a position for the requested joint."""
+    """A JointState does not carry the requested joint."""
+
+
+class MalformedJointState(ValueError):
+    """A JointState whose arrays do not line up with its names (it is refused whole)."""
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -43,17 +52,32 @@ def joint_state(names: Sequence[str], positions: Sequence[float],
     return msg
 
 
-def joint_position(msg: JointState, name: str) -> float:
-    """The position [rad] of joint ``name`` in ``msg``.
+def check_joint_state(msg: JointState) -> None:
+    """Refuse ``msg`` unless one position per name, velocity and effort each empty or one per name.
 
     Raises:
-        JointLookupError: ``name`` is not in ``msg.name``, or ``msg.position`` is too short.
+        MalformedJointState: the arrays do not line up with the names, or a name is repeated.
     """
+    n = len(msg.name)
+    problems = [f"{len(values)} {field} values" for field, values in
+                (("position", msg.position), ("velocity", msg.velocity), ("effort", msg.effort))
+                if len(values) != n and (field == "position" or len(values))]
+    if len(set(msg.name)) != n:
+        problems.append("repeated names")
+    if problems:
+        raise MalformedJointState(f"JointState with {n} names {list(msg.name)}: {', '.join(problems)}")
+
+
+def joint_position(msg: JointState, name: str) -> float:
+    """The position [rad] of joint ``name`` in ``msg``, a well-formed JointState.
+
+    Raises:
+        MalformedJointState: ``msg`` fails :func:`check_joint_state` (checked first: never read partly).
+        JointLookupError: ``name`` is not in ``msg.name``.
+    """
+    check_joint_state(msg)
     try:
         i = msg.name.index(name)
     except ValueError:
         raise JointLookupError(f"joint {name!r} not in JointState names {list(msg.name)}") from None
-    if i >= len(msg.position):
-        raise JointLookupError(f"JointState has {len(msg.position)} positions for {len(msg.name)} names; "
-                               f"none for {name!r}")
     return float(msg.position[i])

@@ -1,8 +1,11 @@
 """Node health on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray).
 
 Each node owns one :class:`Health` with one or more named statuses. A status is published at a
-steady period (1 Hz by default) and immediately whenever its level changes, so a fault reaches
-rqt_robot_monitor, Foxglove or a test within one message latency.
+period of the steady clock (1 Hz by default), whatever ``use_sim_time`` says, so a node on sim time
+keeps reporting while /clock stops or never starts; and immediately whenever its level changes (or
+a safety action asks for it), so a fault reaches rqt_robot_monitor, Foxglove or a test within one
+message latency. The header stamp is the node clock (sim time on ``use_sim_time``), like every
+other stamp of the node.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from spanmorph_ros.ros.topics import DIAGNOSTICS
@@ -25,7 +29,7 @@ class Health:
     Args:
         node: the publishing node.
         hardware_id: the ``hardware_id`` field (e.g. the joint or valve name).
-        period: steady publishing period [s].
+        period: publishing period on the steady clock [s].
     """
 
     def __init__(self, node: Node, hardware_id: str = "", period: float = 1.0) -> None:
@@ -34,10 +38,11 @@ class Health:
         self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._statuses: dict[str, DiagnosticStatus] = {}
         self._levels: dict[str, int] = {}
-        self._timer = node.create_timer(period, self.publish)
+        self._timer = node.create_timer(period, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def set(self, name: str, level: int, message: str, values: Mapping[str, Any] | None = None) -> None:
-        """Set status ``name`` (shown as ``<node>: <name>``); publishes at once if the level changed."""
+    def set(self, name: str, level: int, message: str, values: Mapping[str, Any] | None = None,
+            urgent: bool = False) -> None:
+        """Set status ``name`` (shown as ``<node>: <name>``); sent now if ``urgent`` or its level changed."""
         full = f"{self._node.get_name()}: {name}"
         old = self._levels.get(full)
         status = DiagnosticStatus(level=bytes([level]), name=full, message=message,
@@ -45,7 +50,7 @@ class Health:
         status.values = [KeyValue(key=str(k), value=str(v)) for k, v in (values or {}).items()]
         self._statuses[full] = status
         self._levels[full] = level
-        if old != level:
+        if urgent or old != level:
             self.publish()
 
     def level(self, name: str) -> int | None:

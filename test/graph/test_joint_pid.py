@@ -1,4 +1,4 @@
-"""joint_pid in the graph: control law on the wire, run-time retuning, watchdog, NaN hold, shutdown.
+"""joint_pid in the graph: control law, retuning, watchdog, refused and clamped inputs, shutdown.
 
 Most tests run the node in this process with a tester node on one SingleThreadedExecutor; one runs
 it as a real process with a params file, as bringup does. Discovery is awaited by matched counts.
@@ -35,6 +35,7 @@ class Rig:
 
     def __init__(self, node: Node | None, joint: str = "shoulder") -> None:
         self.joint = joint
+        self.name = f"joint_pid_{joint}"
         self.tester = Node("pid_tester")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.tester)
@@ -60,22 +61,36 @@ class Rig:
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
-            if s.name == f"{NAME}: {STATUS}":
+            if s.name == f"{self.name}: {STATUS}":
                 self.diags.append((s.level[0], s.message, stamp_ns(msg.header.stamp)))
 
     def spin_until(self, done: Callable[[], bool], timeout: float = 3.0,
-                   feed: tuple[float, float] | None = None, target_only: bool = False) -> None:
-        """Spin until ``done()``; meanwhile publish (target, measurement) every 10 ms if ``feed``."""
-        spin_until(lambda: self.executor.spin_once(timeout_sec=0.005), done, timeout,
-                   None if feed is None else lambda: self.publish(*feed, target_only=target_only))
+                   feed: tuple[float, float] | None = None, target_only: bool = False,
+                   target_msg: JointState | None = None, state_msg: JointState | None = None) -> None:
+        """Spin until ``done()``; meanwhile publish (target, measurement) every 10 ms if ``feed``.
 
-    def publish(self, target: float, measured: float, target_only: bool = False) -> None:
+        ``target_msg`` / ``state_msg`` replace the target / state built from ``feed`` (stamped now).
+        """
+        spin_until(lambda: self.executor.spin_once(timeout_sec=0.005), done, timeout,
+                   None if feed is None else lambda: self.publish(*feed, target_only, target_msg, state_msg))
+
+    def publish(self, target: float, measured: float, target_only: bool = False,
+                target_msg: JointState | None = None, state_msg: JointState | None = None) -> None:
         stamp = self.tester.get_clock().now().to_msg()
-        self.target_pub.publish(joint_state(["shoulder", "elbow"], [target, 0.0], stamp=stamp))
-        if not target_only:
-            self.state_pub.publish(joint_state(["shoulder", "elbow", "wrist"], [measured, 1.0, 1.0],
-                                               stamp=stamp))
-            self.sent_stamps.append(stamp_ns(stamp))
+        targets, states = [0.0, 0.0], [1.0, 1.0, 1.0]
+        i = ("shoulder", "elbow").index(self.joint)
+        targets[i], states[i] = target, measured
+        if target_msg is None:
+            target_msg = joint_state(["shoulder", "elbow"], targets)
+        target_msg.header.stamp = stamp
+        self.target_pub.publish(target_msg)
+        if target_only:
+            return
+        if state_msg is None:
+            state_msg = joint_state(["shoulder", "elbow", "wrist"], states)
+        state_msg.header.stamp = stamp
+        self.state_pub.publish(state_msg)
+        self.sent_stamps.append(stamp_ns(stamp))
 
     def controlling(self) -> bool:
         """The node has published a PID step of the latest inputs and reports OK."""
@@ -89,9 +104,10 @@ class Rig:
         self.tester.destroy_node()
 
 
-def make_pid(**params: object) -> JointPid:
-    overrides = [Parameter("joint", value="shoulder")] + [Parameter(k, value=v) for k, v in params.items()]
-    return JointPid(parameter_overrides=overrides, cli_args=["--ros-args", "-r", f"__node:={NAME}"])
+def make_pid(joint: str = "shoulder", **params: object) -> JointPid:
+    overrides = [Parameter("joint", value=joint)] + [Parameter(k, value=v) for k, v in params.items()]
+    return JointPid(parameter_overrides=overrides,
+                    cli_args=["--ros-args", "-r", f"__node:=joint_pid_{joint}"])
 
 
 @pytest.fixture()
@@ -221,15 +237,126 @@ def test_watchdog_centres_the_valve_and_recovers(pi):
     assert resumed[-1].output == pytest.approx(5.0 + 2.0 * 0.2 + resumed[-1].i_term)
 
 
-def test_nan_measurement_holds_the_output_and_warns(kp_only):
+BAD_VALUES = {"nan": math.nan, "+inf": math.inf, "-inf": -math.inf}
+
+
+@pytest.mark.parametrize("value", BAD_VALUES.values(), ids=BAD_VALUES.keys())
+def test_non_finite_feedback_holds_the_output_then_centres_it_as_stale(kp_only, value):
     rig, node = kp_only
     rig.spin_until(rig.controlling, feed=(TARGET, MEASURED))
     held = rig.commands[-1].volts
-    rig.spin_until(lambda: rig.states[-1].held and rig.level() == WARN, feed=(TARGET, math.nan))
-    assert rig.commands[-1].volts == held
-    assert "held updates" in rig.diags[-1][1]
-    assert node._pid.fault_count >= 1
+    last_good = rig.sent_stamps[-1]
+    n_cmd = len(rig.commands)
+    rig.spin_until(lambda: rig.states[-1].held and rig.level() == WARN, feed=(TARGET, value))
+    assert all(c.volts == held for c in rig.commands[n_cmd:])  # held while fresh enough
+    assert "held updates" in rig.diags[-1][1] and node._pid.fault_count >= 1
+    # a non-finite reading is no fresh feedback: the valve is centred once it lasts the timeout
+    rig.spin_until(lambda: rig.level() == ERROR, feed=(TARGET, value))
+    assert "valve centred: /joints/state stale for" in rig.diags[-1][1]
+    centre = next(c for c in rig.commands[n_cmd:] if c.volts == 5.0)
+    assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 <= 0.2  # 0.1 s + a 50 Hz check, by stamps
     rig.spin_until(lambda: rig.level() == OK and not rig.states[-1].held, feed=(TARGET, MEASURED))
+
+
+@pytest.mark.parametrize("value", BAD_VALUES.values(), ids=BAD_VALUES.keys())
+def test_a_non_finite_target_stream_ends_centred_with_error_not_held_open(kp_only, value):
+    rig, _ = kp_only
+    rig.spin_until(rig.controlling, feed=(TARGET, MEASURED))
+    last_good = rig.sent_stamps[-1]  # the stamp of the last good target too
+    n_cmd, n_state = len(rig.commands), len(rig.states)
+    rig.spin_until(lambda: rig.level() == ERROR, feed=(value, MEASURED))
+    level, message, _ = rig.diags[-1]
+    assert "valve centred: /joints/target stale for" in message
+    assert f"/joints/target refused: shoulder target {value} rad is not finite" in message
+    assert all(s.setpoint == TARGET and not s.held for s in rig.states[n_state:])  # never used
+    centre = next(c for c in rig.commands[n_cmd:] if c.volts == 5.0)
+    assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 <= 0.2
+    first = rig.commands.index(centre)
+    rig.spin_until(lambda: len(rig.commands) >= first + 10, feed=(value, MEASURED))
+    assert all(c.volts == 5.0 for c in rig.commands[first:])  # stays centred while only NaN comes
+    rig.spin_until(rig.controlling, feed=(TARGET, MEASURED))
+
+
+LIMITS = {"shoulder": (0.0, math.pi / 2), "elbow": (0.0, math.pi)}  # geometry.*_range defaults (Table 1)
+DEG = math.radians(1.0)
+BEYOND = {  # (joint, target [rad]) -> the limit it is clamped to [rad]
+    ("shoulder", 1e9): math.pi / 2, ("shoulder", -1e9): 0.0, ("shoulder", math.pi / 2 + DEG): math.pi / 2,
+    ("shoulder", -DEG): 0.0, ("shoulder", math.radians(170)): math.pi / 2,
+    ("shoulder", math.radians(-170)): 0.0,
+    ("elbow", 1e9): math.pi, ("elbow", -1e9): 0.0, ("elbow", math.pi + DEG): math.pi, ("elbow", -DEG): 0.0,
+    ("elbow", math.radians(-170)): 0.0,
+}
+
+
+@pytest.mark.parametrize(("joint", "target"), BEYOND.keys(), ids=[f"{j}-{t:g}" for j, t in BEYOND])
+def test_a_target_beyond_the_joint_limits_is_clamped_to_the_limit_with_a_warning(ros, joint, target):
+    node = make_pid(joint, **{"pid.kp": 2.0, "pid.ki": 0.0, "pid.kd": 0.0})
+    rig = Rig(node, joint)
+    try:
+        limit = BEYOND[(joint, target)]
+        measured = 0.3
+        rig.spin_until(lambda: len(rig.states) >= 2 and rig.states[-1].setpoint == limit
+                       and rig.states[-1].output != 5.0 and rig.level() == WARN, feed=(target, measured))
+        state, message = rig.states[-1], rig.diags[-1][1]
+        assert state.error == pytest.approx(limit - measured) and not state.held
+        assert message.startswith("controlling; ")
+        assert (f"/joints/target {joint} target {target:.6g} rad ({math.degrees(target):.6g} deg) beyond its "
+                f"limits [0, {math.degrees(LIMITS[joint][1]):g}] deg: clamped to {math.degrees(limit):g} deg"
+                ) in message
+    finally:
+        rig.close()
+        node.destroy_node()
+
+
+def test_a_target_at_the_limit_is_used_without_a_warning_and_limits_come_from_the_geometry(ros):
+    node = make_pid("shoulder", **{"pid.kp": 2.0, "pid.ki": 0.0, "geometry.shoulder_range": [0.2, 1.0]})
+    rig = Rig(node)
+    try:
+        rig.spin_until(lambda: rig.controlling() and rig.states[-1].setpoint == 1.0, feed=(1.0, MEASURED))
+        rig.spin_until(lambda: rig.states[-1].setpoint == 1.0 and rig.level() == WARN, feed=(1.2, MEASURED))
+        assert "clamped to 57.2958 deg" in rig.diags[-1][1]
+        assert node.set_parameters([Parameter("geometry.shoulder_range", value=[0.0, 1.5])])[0].successful
+        rig.spin_until(lambda: rig.states[-1].setpoint == 1.2, feed=(1.2, MEASURED))  # within the new limits
+    finally:
+        rig.close()
+        node.destroy_node()
+
+
+def _js(names: list[str], position: list[float], velocity: list[float] | None = None,
+        effort: list[float] | None = None) -> JointState:
+    return JointState(name=names, position=position, velocity=velocity or [], effort=effort or [])
+
+
+MARK = 0.9  # [rad] the value a partial read would take
+MALFORMED = {
+    "3 names, 1 position": (lambda: _js(["shoulder", "elbow", "wrist"], [MARK]), "1 position values"),
+    "no positions": (lambda: _js(["shoulder", "elbow"], []), "0 position values"),
+    "more positions than names": (lambda: _js(["shoulder"], [MARK, MARK]), "2 position values"),
+    "velocity of another length": (lambda: _js(["shoulder", "elbow"], [MARK, MARK], [0.0]),
+                                   "1 velocity values"),
+    "effort of another length": (lambda: _js(["shoulder", "elbow"], [MARK, MARK], None, [0.0] * 3),
+                                 "3 effort values"),
+    "repeated name": (lambda: _js(["shoulder", "shoulder"], [MARK, MARK]), "repeated names"),
+    "empty": (lambda: JointState(), "joint 'shoulder' not in JointState names []"),
+    "wrong name": (lambda: _js(["tail", "elbow"], [MARK, MARK]), "joint 'shoulder' not in JointState names"),
+}
+
+
+@pytest.mark.parametrize("topic", ["/joints/target", "/joints/state"])
+@pytest.mark.parametrize("case", MALFORMED.keys())
+def test_a_malformed_joint_state_is_refused_whole_and_never_refreshes(kp_only, topic, case):
+    rig, _ = kp_only
+    build, reason = MALFORMED[case]
+    rig.spin_until(rig.controlling, feed=(TARGET, MEASURED))
+    n_state, n_cmd = len(rig.states), len(rig.commands)
+    bad = {"target_msg" if topic == "/joints/target" else "state_msg": build()}
+    rig.spin_until(lambda: rig.level() == ERROR, feed=(TARGET, MEASURED), **bad)
+    message = rig.diags[-1][1]
+    assert f"valve centred: {topic} stale for" in message and f"{topic} refused: " in message
+    assert reason in message
+    assert all(MARK not in (s.setpoint, s.measurement) for s in rig.states[n_state:])  # never read partly
+    assert any(c.volts == 5.0 for c in rig.commands[n_cmd:])
+    rig.spin_until(rig.controlling, feed=(TARGET, MEASURED))
 
 
 def test_waits_with_valve_centred_before_any_input(ros):

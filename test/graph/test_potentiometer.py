@@ -55,11 +55,11 @@ class Rig:
             if s.name == f"{NAME}: {STATUS}":
                 self.diags.append((s.level[0], s.message, {kv.key: kv.value for kv in s.values}))
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 3.0,
-                   feed: Sequence[int] | None = None) -> None:
-        """Spin until ``done()``; meanwhile publish raw (shoulder, elbow) counts ``feed`` at 100 Hz."""
+    def spin_until(self, done: Callable[[], bool], timeout: float = 3.0, feed: Sequence[int] | None = None,
+                   joints: Sequence[str] = ("shoulder", "elbow")) -> None:
+        """Spin until ``done()``; meanwhile publish raw counts ``feed`` of ``joints`` at 100 Hz."""
         spin_until(lambda: self.executor.spin_once(timeout_sec=0.005), done, timeout,
-                   None if feed is None else lambda: self.publish(feed))
+                   None if feed is None else lambda: self.publish(feed, joints=joints))
 
     def publish(self, counts: Sequence[int], stamp_ns_: int | None = None,
                 joints: Sequence[str] = ("shoulder", "elbow")) -> int:
@@ -165,6 +165,24 @@ def test_samples_stopping_raise_error_and_resuming_clears_it(ros):
     finally:
         rig.close()
         node.destroy_node()
+
+
+MALFORMED_RAW = {"2 joints, 1 count": (("shoulder", "elbow"), [100]),
+                 "1 joint, 2 counts": (("shoulder",), [100, 200]), "no joints, 2 counts": ((), [100, 200])}
+
+
+@pytest.mark.parametrize("case", MALFORMED_RAW.keys())
+def test_a_malformed_sample_is_refused_whole_and_a_stream_of_them_is_no_sample(unfiltered, case):
+    rig = unfiltered
+    joints, counts = MALFORMED_RAW[case]
+    rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
+    n = len(rig.states)
+    rig.spin_until(lambda: rig.level() == ERROR, feed=counts, joints=joints)  # only malformed ones now
+    message = rig.diags[-1][1]
+    assert message.startswith("no /rig/raw sample for")
+    assert message.endswith(f"; malformed sample: {len(joints)} joints, {len(counts)} counts; refused")
+    assert len(rig.states) <= n + 1  # nothing published for them (one good sample may have been in flight)
+    rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
 
 
 def test_unknown_joint_warns_and_is_skipped(unfiltered):

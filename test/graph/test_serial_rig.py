@@ -295,19 +295,14 @@ def test_a_killed_valve_driver_leaves_the_board_to_centre_within_its_watchdog(gr
 
 def test_bad_configuration_is_a_clear_error_and_a_retry_loop_never_a_crash(ros, tmp_path):
     config = CONFIG
-    missing = tmp_path / "not_yet"
     wrong_baud, old_firmware = Board(tmp_path / "b115200"), Board(tmp_path / "v2", "--protocol", "2.0")
     drivers = {name: Child([sys.executable, "-m", "spanmorph_ros.nodes.valve_driver", "--ros-args", "-r",
                             f"__node:={name}", "--params-file", str(config), "-p", "backend:=serial",
                             "-p", f"serial.port:={port}", *extra])
-               for name, port, extra in [("vd_missing", missing, []),
-                                         ("vd_baud", wrong_baud.path, ["-p", "serial.baudrate:=250000"]),
+               for name, port, extra in [("vd_baud", wrong_baud.path, ["-p", "serial.baudrate:=250000"]),
                                          ("vd_version", old_firmware.path, [])]}
     probe = Probe()
-    late = None
     try:
-        _, message, _ = probe.wait_backend(lambda lv, m, v: lv == 2, node="vd_missing")
-        assert message.startswith(f"cannot open {missing} at 115200 baud: [Errno 2] could not open port")
         _, message, _ = probe.wait_backend(lambda lv, m, v: lv == 2, node="vd_version")
         assert message.startswith("the board speaks protocol 2.0, host 1.0: no session; retrying (attempt")
         _, message, _ = probe.wait_backend(lambda lv, m, v: lv == 2 and "baud" in m, node="vd_baud")
@@ -315,18 +310,14 @@ def test_bad_configuration_is_a_clear_error_and_a_retry_loop_never_a_crash(ros, 
                             r"received, all rejected\): is serial.baudrate the board's rate\?; retrying "
                             r"\(attempt \d+\)", message), message
         probe.wait_backend(lambda lv, m, v: int(re.search(r"attempt (\d+)\)$", m).group(1)) >= 3,
-                           node="vd_missing")  # it keeps retrying
-        late = Board(missing)  # the device appears: the retry loop picks it up
-        level, message, _ = probe.wait_backend(lambda lv, m, v: lv == 0, node="vd_missing")
-        assert message.startswith(f"board 0x454d5531 (protocol 1.0) on {missing}")
+                           node="vd_version")  # it keeps retrying
         assert all(d.proc.poll() is None for d in drivers.values())  # none crashed
     finally:
         probe.close()
         codes = [d.stop() for d in drivers.values()]
-        for b in (wrong_baud, old_firmware, late):
-            if b is not None:
-                b.stop()
-    assert codes == [0, 0, 0]
+        for b in (wrong_baud, old_firmware):
+            b.stop()
+    assert codes == [0, 0]
     refused = subprocess.run([sys.executable, "-m", "spanmorph_ros.nodes.valve_driver", "--ros-args",
                               "--params-file", str(config), "-p", "backend:=serial",
                               "-p", "serial.baudrate:=9600"],
@@ -334,3 +325,32 @@ def test_bad_configuration_is_a_clear_error_and_a_retry_loop_never_a_crash(ros, 
     assert refused.returncode == 2  # a baud rate that cannot carry the sample rate: refused at start
     assert refused.stderr.strip().endswith("error: serial.baudrate: 100 Hz needs more than 80% of 9600 baud "
                                            "(28 bytes per SAMPLE); at most 27 Hz")
+
+
+@pytest.mark.parametrize("kind", ["missing", "not a tty"])
+def test_a_port_that_cannot_be_opened_at_start_ends_the_driver_with_exit_1_and_one_line(tmp_path, kind):
+    port = tmp_path / ("nonexistent" if kind == "missing" else "file")
+    if kind == "not a tty":
+        port.touch()
+    proc = subprocess.run([sys.executable, "-m", "spanmorph_ros.nodes.valve_driver", "--ros-args",
+                           "--params-file", str(CONFIG), "-p", "backend:=serial",
+                           "-p", f"serial.port:={port}"], cwd=REPO, capture_output=True, text=True,
+                          timeout=30)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: cannot open {port} at 115200 baud: "), proc.stderr
+
+
+def test_bringup_serial_to_a_missing_port_stops_the_graph_and_exits_1(tmp_path):
+    port = tmp_path / "nonexistent"
+    bringup = Child([sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--serial", str(port),
+                     "--config", str(CONFIG)])
+    try:
+        code = bringup.proc.wait(timeout=60.0)
+    finally:
+        bringup.stop()
+    out = "\n".join(bringup.lines)
+    assert code == 1, out
+    assert f"error: cannot open {port} at 115200 baud: [Errno 2] could not open port" in out
+    assert "exited while starting: valve_driver" in out or "exited: /valve_driver with code 1" in out
+    assert "all nodes up" not in out

@@ -35,6 +35,7 @@ CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig_6bar_20_10.yaml"
 PLANT = load_plant_params(CONFIG)
 MUSCLES = ("shoulder_A", "shoulder_B", "elbow_A", "elbow_B")
 NAME = "valve_driver"
+WRONG_VALVES = ("elbow", "shoulder", "", "wrist", "SHOULDER")  # valve fields, each wrong on some topic
 
 
 class Probe:
@@ -69,17 +70,23 @@ class Probe:
         self.clock.append((time.monotonic(), stamp_ns(msg.clock)))
 
     def spin_until(self, done: Callable[[], bool], timeout: float = 3.0,
-                   feed: dict[str, float] | None = None) -> None:
-        """Spin until ``done()``; meanwhile publish the ``feed`` commands [V] every 20 ms."""
-        spin_until(lambda: self.executor.spin_once(timeout_sec=0.002), done, timeout,
-                   None if feed is None else lambda: [self.command(j, v) for j, v in feed.items()], 0.02)
+                   feed: dict[str, float] | None = None, valves: dict[str, str] | None = None) -> None:
+        """Spin until ``done()``; meanwhile publish the ``feed`` commands [V] every 20 ms.
+
+        ``valves`` names another ``valve`` field than the topic's for some of the joints.
+        """
+        names = valves or {}
+        publish = None if feed is None else lambda: [self.command(j, v, names.get(j)) for j, v in
+                                                     feed.items()]
+        spin_until(lambda: self.executor.spin_once(timeout_sec=0.002), done, timeout, publish, 0.02)
 
     def spin_for(self, seconds: float, feed: dict[str, float] | None = None) -> None:
         end = time.monotonic() + seconds
         self.spin_until(lambda: time.monotonic() >= end, timeout=seconds + 1.0, feed=feed)
 
-    def command(self, joint: str, volts: float) -> None:
-        self.cmd[joint].publish(ValveCommand(valve=joint, volts=volts))
+    def command(self, joint: str, volts: float, valve: str | None = None) -> None:
+        """Publish ``volts`` [V] on ``joint``'s topic, naming ``valve`` (default: the topic's)."""
+        self.cmd[joint].publish(ValveCommand(valve=joint if valve is None else valve, volts=volts))
 
     def status(self, name: str) -> tuple[int, str, dict[str, str]] | None:
         return self.diags[name][-1] if self.diags.get(name) else None
@@ -210,6 +217,49 @@ class TestRealTimeProcess:
         assert "shoulder: centred" in message and "shoulder valve command 12.0 V refused" in message
         assert values["shoulder.state"] == "centred" and int(values["shoulder.rejected"]) >= 2
         probe.spin_until(shows(OK, "5.5000"), feed={"shoulder": 5.5, "elbow": 5.0})
+
+    @pytest.mark.parametrize("joint", ["shoulder", "elbow"])
+    @pytest.mark.parametrize("volts", [math.nan, math.inf, -math.inf, 1e9, -1e9, -0.001, 10.001])
+    def test_each_invalid_volts_class_is_refused_and_does_not_refresh(self, probe, joint, volts):
+        other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
+        good = probe_state(probe, joint)
+        probe.spin_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
+        seen = len(probe.diags[STATUS_VALVES])
+        probe.command(joint, volts)
+        probe.spin_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
+        _, message, values = probe.status(STATUS_VALVES)
+        assert f"{joint} valve command {volts!r} V refused" in message
+        assert values[f"{joint}.state"] == "active"
+        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={joint: volts, other: 5.0})
+        assert probe.status(STATUS_VALVES)[2][f"{joint}.state"] == "centred"
+        assert len(probe.diags[STATUS_VALVES]) > seen
+        probe.spin_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
+
+    @pytest.mark.parametrize(("joint", "valve"), [(j, v) for j in ("shoulder", "elbow") for v in WRONG_VALVES
+                                                  if v != j])
+    def test_a_command_naming_another_valve_than_its_topic_is_refused_with_both_names(self, probe, joint,
+                                                                                       valve):
+        other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
+        good = probe_state(probe, joint)
+        probe.spin_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
+        probe.command(joint, 3.0, valve=valve)
+        probe.spin_until(good(WARN, "6.2500"), feed={other: 5.0})  # not applied: 6.25 V held
+        _, message, values = probe.status(STATUS_VALVES)
+        assert (f"/valve/{joint}/command carried a command for valve {valve!r}, not {joint!r}: refused; "
+                "the last good command is held") in message
+        assert int(values[f"{joint}.rejected"]) >= 1
+        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={joint: 3.0, other: 5.0},
+                         valves={joint: valve})  # a stream of them is not fresh either
+        assert probe.status(STATUS_VALVES)[2][f"{joint}.command_v"] == "5.0000"  # centred, never 3 V
+        probe.spin_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
+
+
+def probe_state(probe: Probe, joint: str) -> Callable[[int, str], Callable[[], bool]]:
+    """``shows(level, volts)``: a condition, the valves status has ``level`` and ``joint`` holds ``volts``."""
+    def shows(level: int, volts: str) -> Callable[[], bool]:
+        return lambda: (probe.level(STATUS_VALVES) == level
+                        and probe.status(STATUS_VALVES)[2][f"{joint}.command_v"] == volts)
+    return shows
 
 
 def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_with_it(ros):

@@ -1,7 +1,8 @@
 """The serial backend without ROS, against the MCU emulator over a real pty.
 
 Each test runs the backend the way the valve_driver does: its I/O thread talks to the emulator, and
-the test thread polls samples and reads health. Waits are bounded polls of observable state.
+the test thread polls samples, reads health and renews the feed lease (as the node's command check
+does). Waits are bounded polls of observable state.
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ import time
 from pathlib import Path
 
 import pytest
+import serial
 
-from spanmorph_ros.backends.base import BACKENDS, Level
+from spanmorph_ros.backends.base import BACKENDS, BackendStartError, Level
 from spanmorph_ros.backends.serial import LinkState, SerialBackend, SerialParams, create
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.core.dac import Dac, DacParams
@@ -28,6 +30,7 @@ DAC_PARAMS = PLANT.shoulder.valve.dac  # the rig's DAC: 8 bits over 3-7 V (the h
 DAC = Dac(DAC_PARAMS)
 CENTRE = (128, 128)
 REPO = Path(__file__).resolve().parents[2]
+LEASE = 0.1  # [s] the feed lease the valve_driver renews after each command check (its command_timeout)
 
 
 class Driver:
@@ -40,12 +43,15 @@ class Driver:
         self.health: list[tuple[Level, str]] = []  # every change of (level, message)
         self.backend.start(lambda: None)
 
-    def until(self, done, timeout: float = 5.0, feed: dict[str, float] | None = None) -> None:
-        """Poll until ``done()``; meanwhile command ``feed`` [V] on every poll."""
+    def until(self, done, timeout: float = 5.0, feed: dict[str, float] | None = None,
+              lease: bool = True) -> None:
+        """Poll until ``done()``; meanwhile command ``feed`` [V] and renew the feed lease on every poll."""
         deadline = time.monotonic() + timeout
         while True:
             for joint, volts in (feed or {}).items():
                 self.backend.command(joint, volts)
+            if lease:
+                self.backend.keepalive(LEASE)
             self.samples += self.backend.poll()
             h = self.backend.health()
             if not self.health or self.health[-1] != (h.level, h.message):
@@ -237,16 +243,59 @@ def test_a_board_reset_is_a_lost_session_and_recovers(rig):
     driver.until(lambda: emu.state().counts == (128, 223), feed=feed)
 
 
-def test_a_missing_port_is_an_error_and_retried_until_it_appears(rig):
+@pytest.mark.parametrize("port, reason", [
+    ("missing", "[Errno 2] could not open port"),
+    ("regular file", "Could not configure port: (25, 'Inappropriate ioctl for device')"),
+    ("locked", "[Errno 11] Could not exclusively lock port"),
+])
+def test_a_port_that_cannot_be_opened_at_start_raises_one_line_naming_it(rig, tmp_path, port, reason):
+    path = {"missing": tmp_path / "nonexistent", "regular file": tmp_path / "file", "locked": rig.link}[port]
+    holder = None
+    if port == "regular file":
+        path.touch()
+    elif port == "locked":
+        rig.emulator()
+        holder = serial.Serial(str(path), 115200, exclusive=True)  # another process has the board
+    try:
+        backend = SerialBackend(build(SerialParams, {"port": str(path)}), DAC_PARAMS, 100)
+        with pytest.raises(BackendStartError) as err:
+            backend.start(lambda: None)
+    finally:
+        if holder is not None:
+            holder.close()
+    message = str(err.value)
+    assert message.startswith(f"cannot open {path} at 115200 baud: {reason}") and "\n" not in message
+    assert backend._thread is None and backend.health().message == f"closed {path}"
+
+
+def test_a_port_lost_while_running_is_retried_until_it_is_back(rig):
+    emu = rig.emulator()
     driver = rig.driver(backoff_max=0.2)
-    driver.until(lambda: driver.backend._attempts >= 3)
+    driver.until(driver.running)
+    emu.unplug(1.5)
+    driver.until(lambda: driver.backend._attempts >= 3)  # the port is gone: retried, never raised
     level, message = driver.health[-1]
     assert level is Level.ERROR
     assert message.startswith(f"cannot open {rig.link} at 115200 baud: [Errno 2] could not open port")
     assert message.endswith(f"; retrying (attempt {driver.backend._attempts})")
-    rig.emulator()
-    driver.until(driver.running)
+    driver.until(lambda: driver.running(sessions=2))
     assert driver.backend.health().level is Level.OK
+
+
+def test_the_board_is_fed_only_within_the_nodes_lease(rig):
+    emu = rig.emulator()
+    driver = rig.driver()
+    driver.until(lambda: driver.running() and emu.state().counts == (191, 128), feed={"shoulder": 6.0})
+    assert emu.state().watchdog_trips == 0
+    stopped = time.monotonic()  # the node's check stops renewing the lease (a stalled executor)
+    driver.until(lambda: emu.state().watchdog_trips == 1, timeout=2.0, lease=False)
+    trip = emu.wait_for("watchdog")
+    assert trip.data["counts"] == list(CENTRE) and 200.0 <= trip.data["silent_ms"] < 250.0
+    beats = [t for t, _, m in emu.rx_log if isinstance(m, Heartbeat) and t > stopped]
+    assert all(t - stopped < LEASE + 0.05 for t in beats)  # within the lease (+ the pty's latency)
+    assert trip.t - stopped < LEASE + 0.25  # lease, then the board's 200 ms watchdog (+ latency)
+    driver.until(lambda: emu.state().counts == (191, 128), feed={"shoulder": 6.0})  # released again
+    assert emu.state().watchdog_trips == 1
 
 
 def test_another_protocol_major_is_refused_and_no_valve_command_is_sent(rig):
@@ -260,9 +309,8 @@ def test_another_protocol_major_is_refused_and_no_valve_command_is_sent(rig):
 
 
 def test_a_wrong_baud_rate_is_reported_as_such(rig):
-    driver = rig.driver(baudrate=250000, handshake_timeout=1.5, backoff_initial=0.05, backoff_max=0.05)
-    driver.until(lambda: driver.backend._attempts >= 1)  # the port is missing: the board boots while it waits
     rig.emulator()
+    driver = rig.driver(baudrate=250000, handshake_timeout=1.5, backoff_initial=0.05, backoff_max=0.05)
     driver.until(lambda: driver.health[-1][1].startswith("no "), timeout=5.0)
     message = driver.health[-1][1]
     assert message.startswith(f"no valid frame from {rig.link} at 250000 baud in 1.5 s (")

@@ -14,10 +14,8 @@ from hypothesis import strategies as st
 from spanmorph_ros.backends.base import (
     BACKENDS,
     CENTRE_V,
-    CommandWatchdog,
     Level,
     UnknownValveError,
-    ValveState,
 )
 from spanmorph_ros.backends.sim import SimBackend, SimParams, create
 from spanmorph_ros.core.config import build
@@ -204,31 +202,3 @@ def test_backends_never_import_ros():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
 
-
-# --- command watchdog --------------------------------------------------------------------------
-
-MS = 1_000_000
-
-
-def test_watchdog_waits_then_expires_strictly_after_the_timeout_once():
-    wd = CommandWatchdog(("shoulder", "elbow"), timeout=0.1)
-    assert wd.expire(10**12) == []  # never commanded: nothing to expire (still waiting)
-    assert wd.state("shoulder") is ValveState.WAITING and wd.age("shoulder", 0) is None
-    assert wd.fresh("shoulder", 0) is True
-    assert wd.fresh("shoulder", 5 * MS) is False  # already active
-    assert wd.expire(105 * MS) == []  # exactly the timeout: still fresh
-    assert wd.age("shoulder", 105 * MS) == pytest.approx(0.1)
-    assert wd.expire(105 * MS + 1) == ["shoulder"]
-    assert wd.state("shoulder") is ValveState.CENTRED and wd.state("elbow") is ValveState.WAITING
-    assert wd.expire(200 * MS) == []  # reported once
-    assert wd.fresh("shoulder", 210 * MS) is True  # recovers
-    assert wd.state("shoulder") is ValveState.ACTIVE
-
-
-def test_watchdog_timeout_can_change_while_running():
-    wd = CommandWatchdog(("elbow",), timeout=1.0)
-    wd.fresh("elbow", 0)
-    assert wd.expire(500 * MS) == []
-    wd.timeout = 0.2
-    assert wd.timeout == pytest.approx(0.2)
-    assert wd.expire(500 * MS) == ["elbow"]

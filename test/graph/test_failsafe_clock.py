@@ -1,0 +1,240 @@
+"""Safety never depends on a clock that can stop: every safety path on ``use_sim_time`` without /clock.
+
+Issue 12, failure 1: with ``use_sim_time`` and no /clock the node clock stays at 0, and the valve
+command timeout, the PID watchdog and the diagnostics stopped. Here each node runs on sim time with
+nobody publishing /clock; a stale input must still centre the valve (5 V) within the stated bound,
+the 200 ms of issue 12 (timeout 100 ms + one check period + delivery), and diagnostics must keep
+coming at their steady 1 Hz. The nodes' own stamps are sim time (0 here), so the times are the
+tester's steady receive and send times, or the emulated board's receive times of the frames.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from harness import spin_until
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from spanmorph_msgs.msg import RawSample, ValveCommand
+
+from spanmorph_ros.core.plant.rig import Rig, load_plant_params
+from spanmorph_ros.core.protocol import SetValves
+from spanmorph_ros.mcu.emulator import Emulator
+from spanmorph_ros.nodes.joint_pid import JointPid
+from spanmorph_ros.nodes.potentiometer_publisher import PotentiometerPublisher
+from spanmorph_ros.ros.convert import joint_state
+from spanmorph_ros.ros.diagnostics import ERROR
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIG = REPO / "config" / "rig_6bar_20_10.yaml"
+BOUND = 0.2  # [s] stale input -> centred, issue 12 (timeout 0.1 s + one check period + delivery)
+CENTRE = (128, 128)
+
+
+class Probe:
+    """A node on the wall clock that records diagnostics and valve commands with steady receive times."""
+
+    def __init__(self, *nodes: Node) -> None:
+        self.node = Node("failsafe_probe")
+        self.executor = SingleThreadedExecutor()
+        for n in (self.node, *nodes):
+            self.executor.add_node(n)
+        self.diags: list[tuple[float, str, int, str, dict[str, str]]] = []  # (t, name, level, msg, values)
+        self.commands: list[tuple[float, ValveCommand]] = []
+        self.clock_seen = 0
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+        self.node.create_subscription(ValveCommand, "/valve/shoulder/command",
+                                      lambda m: self.commands.append((time.monotonic(), m)), 100)
+        self.node.create_subscription(Clock, "/clock", self._on_clock, 10)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        now = time.monotonic()
+        for s in msg.status:
+            self.diags.append((now, s.name, s.level[0], s.message, {kv.key: kv.value for kv in s.values}))
+
+    def _on_clock(self, msg: Clock) -> None:
+        self.clock_seen += 1
+
+    def spin_until(self, done: Callable[[], bool], timeout: float = 5.0,
+                   feed: Callable[[], None] | None = None) -> None:
+        spin_until(lambda: self.executor.spin_once(timeout_sec=0.002), done, timeout, feed)
+
+    def first(self, name: str, match: Callable[[int, str, dict[str, str]], bool],
+              after: float = 0.0) -> tuple[float, int, str, dict[str, str]] | None:
+        """The first diagnostic status ``name`` received after ``after`` that matches."""
+        return next(((t, lv, m, v) for t, n, lv, m, v in self.diags
+                     if n == name and t > after and match(lv, m, v)), None)
+
+    def wait_first(self, name: str, match: Callable[[int, str, dict[str, str]], bool],
+                   after: float = 0.0) -> tuple[float, int, str, dict[str, str]]:
+        """As :meth:`first`, spinning until there is one."""
+        self.spin_until(lambda: self.first(name, match, after) is not None)
+        return self.first(name, match, after)
+
+    def keeps_reporting(self, name: str, since: float) -> None:
+        """Status ``name`` comes at least twice more, a second or more apart (the steady 1 Hz timer)."""
+        self.spin_until(lambda: len([t for t, n, *_ in self.diags if n == name and t > since + 1.5]) >= 1,
+                        timeout=5.0)
+        times = [t for t, n, *_ in self.diags if n == name and t > since]
+        assert times[-1] - times[0] >= 1.0
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def sim_time() -> Parameter:
+    return Parameter("use_sim_time", value=True)
+
+
+def test_joint_pid_on_sim_time_without_clock_centres_on_stale_feedback_and_keeps_reporting(ros):
+    node = JointPid(parameter_overrides=[Parameter("joint", value="shoulder"), sim_time(),
+                                         Parameter("watchdog_rate", value=100.0)],
+                    cli_args=["--ros-args", "-r", "__node:=joint_pid_shoulder"])
+    probe = Probe(node)
+    target = probe.node.create_publisher(JointState, "/joints/target", 10)
+    state = probe.node.create_publisher(JointState, "/joints/state", 10)
+    sent: list[float] = []
+
+    def feed() -> None:
+        stamp = probe.node.get_clock().now().to_msg()  # the PID's dt comes from the stamps
+        target.publish(joint_state(["shoulder", "elbow"], [1.2, 1.0], stamp=stamp))
+        state.publish(joint_state(["shoulder", "elbow", "wrist"], [0.3, 1.0, 1.0], stamp=stamp))
+        sent.append(time.monotonic())
+    try:
+        probe.spin_until(lambda: any(c.volts != 5.0 for _, c in probe.commands[-3:]), feed=feed)
+        last = sent[-1]  # feeding stops
+        probe.spin_until(lambda: probe.commands[-1][0] > last and probe.commands[-1][1].volts == 5.0)
+        t, centre = next((t, c) for t, c in probe.commands if t > last and c.volts == 5.0)
+        assert centre.dac_counts == 128 and t - last <= BOUND
+        assert node.get_clock().now().nanoseconds == 0  # sim time never started
+        _, _, message, _ = probe.wait_first("joint_pid_shoulder: control", lambda lv, m, v: lv == ERROR, last)
+        assert "valve centred: /joints/state stale for" in message
+        probe.keeps_reporting("joint_pid_shoulder: control", last)
+        assert probe.clock_seen == 0
+    finally:
+        probe.close()
+        node.destroy_node()
+
+
+def test_potentiometer_publisher_on_sim_time_without_clock_reports_stale_samples(ros):
+    node = PotentiometerPublisher(parameter_overrides=[sim_time()])
+    probe = Probe(node)
+    raw = probe.node.create_publisher(RawSample, "/rig/raw", 10)
+    sent: list[float] = []
+    name = "potentiometer_publisher: potentiometers"
+
+    def feed() -> None:
+        raw.publish(RawSample(joints=["shoulder", "elbow"], pot_counts=[300, 600]))
+        sent.append(time.monotonic())
+    try:
+        probe.spin_until(lambda: probe.first(name, lambda lv, m, v: lv == 0) is not None, feed=feed)
+        last = sent[-1]
+        t, _, message, _ = probe.wait_first(name, lambda lv, m, v: lv == ERROR, last)
+        assert message.startswith("no /rig/raw sample for") and t - last <= BOUND  # 0.1 s + a 20 Hz check
+        probe.keeps_reporting(name, last)
+    finally:
+        probe.close()
+        node.destroy_node()
+
+
+def driver(*params: str) -> subprocess.Popen:
+    args = [sys.executable, "-m", "spanmorph_ros.nodes.valve_driver", "--ros-args", "--params-file",
+            str(CONFIG)]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def stop(proc: subprocess.Popen) -> int:
+    """SIGCONT, then SIGINT the process group; SIGKILL it after 10 s."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGCONT)
+        os.killpg(proc.pid, signal.SIGINT)
+    try:
+        return proc.wait(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        return proc.wait()
+
+
+@pytest.fixture()
+def sim_driver(ros):
+    proc = driver("use_sim_time:=true")
+    probe = Probe()
+    try:
+        yield probe, proc
+    finally:
+        probe.close()
+        code = stop(proc)
+    assert code == 0, proc.stdout.read().decode()
+
+
+def test_valve_driver_on_sim_time_without_clock_centres_stale_commands_and_keeps_reporting(sim_driver):
+    probe, _ = sim_driver
+    pub = probe.node.create_publisher(ValveCommand, "/valve/shoulder/command", 10)
+    sent: list[float] = []
+    name = "valve_driver: valves"
+
+    def feed() -> None:
+        pub.publish(ValveCommand(valve="shoulder", volts=6.5))
+        sent.append(time.monotonic())
+    probe.spin_until(lambda: probe.first(name, lambda lv, m, v: v.get("shoulder.state") == "active")
+                      is not None, timeout=15.0, feed=feed)
+    last = sent[-1]
+    centred = lambda lv, m, v: v["shoulder.state"] == "centred"
+    t, level, message, values = probe.wait_first(name, centred, last)
+    assert level == ERROR and values["shoulder.command_v"] == "5.0000" and t - last <= BOUND
+    assert "shoulder: centred, no valid command for" in message
+    probe.keeps_reporting(name, last)
+    assert probe.clock_seen == 0
+
+
+def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_than_the_bound(ros, tmp_path):
+    """The issue's reproduction: a SIGSTOPped PID after a 7 V command, valve_driver on use_sim_time."""
+    emulator = Emulator(Rig(load_plant_params(CONFIG), seed=4), link=tmp_path / "board")
+    emulator.start()
+    procs = []
+    probe = None
+    try:
+        procs.append(driver("use_sim_time:=true", "backend:=serial", f"serial.port:={tmp_path / 'board'}"))
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "spanmorph_ros.nodes.joint_pid", "--ros-args", "-r",
+             "__node:=joint_pid_shoulder", "--params-file", str(CONFIG), "-p", "joint:=shoulder",
+             "-p", "use_sim_time:=true"], cwd=REPO, start_new_session=True))
+        probe = Probe()
+        target = probe.node.create_publisher(JointState, "/joints/target", 10)
+        state = probe.node.create_publisher(JointState, "/joints/state", 10)
+
+        def feed() -> None:  # far below the target: the PID saturates at u_max = 7 V
+            stamp = probe.node.get_clock().now().to_msg()
+            target.publish(joint_state(["shoulder", "elbow"], [1.5, 1.0], stamp=stamp))
+            state.publish(joint_state(["shoulder", "elbow", "wrist"], [0.2, 1.0, 1.0], stamp=stamp))
+        probe.spin_until(lambda: emulator.state().counts == (255, 128), timeout=20.0, feed=feed)
+        os.killpg(procs[1].pid, signal.SIGSTOP)  # the PID hangs with the valve open
+        stopped = time.monotonic()
+        probe.spin_until(lambda: emulator.state().counts == CENTRE, timeout=2.0)
+        frames = [(t, m.counts) for t, _, m in emulator.rx_log if isinstance(m, SetValves)]
+        open_until = max(t for t, counts in frames if counts != CENTRE)  # the last 7 V frame the board got
+        centred_at = next(t for t, counts in frames if t > open_until and counts == CENTRE)
+        assert open_until < stopped + 0.05  # nothing but the PID's commands kept the valve open
+        assert centred_at - open_until <= BOUND
+        assert emulator.state().watchdog_trips == 0  # the driver centred it; the board never had to
+    finally:
+        if probe is not None:
+            probe.close()
+        codes = [stop(p) for p in reversed(procs)]
+        emulator.stop()
+    assert codes == [0] * len(procs)
