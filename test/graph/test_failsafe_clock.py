@@ -98,31 +98,44 @@ def sim_time() -> Parameter:
     return Parameter("use_sim_time", value=True)
 
 
-def test_joint_pid_on_sim_time_without_clock_centres_on_stale_feedback_and_keeps_reporting(ros):
-    node = JointPid(parameter_overrides=[Parameter("joint", value="shoulder"), sim_time(),
-                                         Parameter("watchdog_rate", value=100.0)],
+CLOCK_CASES = ("no /clock", "/clock stops", "use_sim_time set at run time")
+
+
+@pytest.mark.parametrize("case", CLOCK_CASES)
+def test_joint_pid_on_sim_time_centres_on_stale_feedback_and_keeps_reporting(ros, case):
+    params = [Parameter("joint", value="shoulder"), Parameter("watchdog_rate", value=100.0)]
+    node = JointPid(parameter_overrides=params + ([] if case.endswith("run time") else [sim_time()]),
                     cli_args=["--ros-args", "-r", "__node:=joint_pid_shoulder"])
     probe = Probe(node)
     target = probe.node.create_publisher(JointState, "/joints/target", 10)
     state = probe.node.create_publisher(JointState, "/joints/state", 10)
+    clock = probe.node.create_publisher(Clock, "/clock", 10)
     sent: list[float] = []
 
     def feed() -> None:
         stamp = probe.node.get_clock().now().to_msg()  # the PID's dt comes from the stamps
+        if case == "/clock stops":
+            clock.publish(Clock(clock=stamp))
         target.publish(joint_state(["shoulder", "elbow"], [1.2, 1.0], stamp=stamp))
         state.publish(joint_state(["shoulder", "elbow", "wrist"], [0.3, 1.0, 1.0], stamp=stamp))
         sent.append(time.monotonic())
     try:
         probe.spin_until(lambda: any(c.volts != 5.0 for _, c in probe.commands[-3:]), feed=feed)
-        last = sent[-1]  # feeding stops
+        if case.endswith("run time"):
+            assert node.set_parameters([sim_time()])[0].successful
+            n = len(probe.commands)  # control goes on with the node clock at 0
+            probe.spin_until(lambda: len(probe.commands) >= n + 10, feed=feed)
+            assert node.get_clock().now().nanoseconds == 0
+        last = sent[-1]  # feeding (and /clock) stops
         probe.spin_until(lambda: probe.commands[-1][0] > last and probe.commands[-1][1].volts == 5.0)
         t, centre = next((t, c) for t, c in probe.commands if t > last and c.volts == 5.0)
         assert centre.dac_counts == 128 and t - last <= BOUND
-        assert node.get_clock().now().nanoseconds == 0  # sim time never started
+        frozen = node.get_clock().now().nanoseconds
+        assert (frozen == 0) == (case != "/clock stops")
         _, _, message, _ = probe.wait_first("joint_pid_shoulder: control", lambda lv, m, v: lv == ERROR, last)
         assert "valve centred: /joints/state stale for" in message
         probe.keeps_reporting("joint_pid_shoulder: control", last)
-        assert probe.clock_seen == 0
+        assert node.get_clock().now().nanoseconds == frozen  # sim time stood still throughout
     finally:
         probe.close()
         node.destroy_node()
@@ -202,8 +215,10 @@ def test_valve_driver_on_sim_time_without_clock_centres_stale_commands_and_keeps
     assert probe.clock_seen == 0
 
 
-def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_than_the_bound(ros, tmp_path):
-    """The issue's reproduction: a SIGSTOPped PID after a 7 V command, valve_driver on use_sim_time."""
+@pytest.mark.parametrize("sig", [signal.SIGSTOP, signal.SIGKILL], ids=["SIGSTOP", "SIGKILL"])
+def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_than_the_bound(ros, tmp_path,
+                                                                                            sig):
+    """The issue's reproduction: a SIGSTOPped (or killed) PID after a 7 V command, the driver on sim time."""
     emulator = Emulator(Rig(load_plant_params(CONFIG), seed=4), link=tmp_path / "board")
     emulator.start()
     procs = []
@@ -223,7 +238,7 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
             target.publish(joint_state(["shoulder", "elbow"], [1.5, 1.0], stamp=stamp))
             state.publish(joint_state(["shoulder", "elbow", "wrist"], [0.2, 1.0, 1.0], stamp=stamp))
         probe.spin_until(lambda: emulator.state().counts == (255, 128), timeout=20.0, feed=feed)
-        os.killpg(procs[1].pid, signal.SIGSTOP)  # the PID hangs with the valve open
+        os.killpg(procs[1].pid, sig)  # the PID hangs (or dies) with the valve open
         stopped = time.monotonic()
         probe.spin_until(lambda: emulator.state().counts == CENTRE, timeout=2.0)
         frames = [(t, m.counts) for t, _, m in emulator.rx_log if isinstance(m, SetValves)]
@@ -235,6 +250,6 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
     finally:
         if probe is not None:
             probe.close()
-        codes = [stop(p) for p in reversed(procs)]
+        codes = [stop(p) for p in procs]
         emulator.stop()
-    assert codes == [0] * len(procs)
+    assert codes == [0, -signal.SIGKILL if sig == signal.SIGKILL else 0]  # driver, PID

@@ -144,6 +144,14 @@ def probe():
 class TestRealTimeProcess:
     """The tests sharing one real-time driver process."""
 
+    def test_before_any_command_each_valve_waits_at_its_centre_with_a_warning(self, probe):
+        probe.spin_until(lambda: probe.status(STATUS_VALVES) is not None, timeout=3.0)  # the 1 Hz refresh
+        level, message, values = probe.status(STATUS_VALVES)
+        assert level == WARN and values["shoulder.state"] == values["elbow.state"] == "waiting"
+        assert message == ("shoulder: waiting for /valve/shoulder/command, holding 5.000 V; "
+                           "elbow: waiting for /valve/elbow/command, holding 5.000 V")
+        assert values["shoulder.command_age_s"] == "-"
+
     def test_raw_samples_arrive_at_the_sample_rate_with_device_time_and_sequence(self, probe):
         probe.spin_for(0.1)
         first = len(probe.raw)
