@@ -30,7 +30,6 @@ Stopping has two parts:
 from __future__ import annotations
 
 import faulthandler
-import os
 import signal
 import socket
 import sys
@@ -47,9 +46,10 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import get_default_context
 
 from spanmorph_ros.core.config import ConfigError
+from spanmorph_ros.ros import dds
+from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
-DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
-
+__all__ = ["DISCOVERY_ENV", "SHUTDOWN_GRACE", "SPIN_SLICE", "run"]  # DISCOVERY_ENV: for cli/bag.py
 
 SPIN_SLICE = 0.05
 """Longest time between two looks at the stop flag [s]: bounds the reaction to SIGINT/SIGTERM."""
@@ -112,12 +112,11 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     code: 0, or 2 for invalid parameters, from the core's validation or rclpy's own type and range
     checks (printed as one line). The stop deadline is disarmed on return (see the module docstring).
 
-    Discovery defaults to loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
-    environment sets another range explicitly.
+    Discovery and sockets stay on loopback unless the environment widens the range explicitly
+    (:func:`spanmorph_ros.ros.dds.init`).
     """
-    os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where is it stuck?
-    rclpy.init(args=list(sys.argv if args is None else args), signal_handler_options=SignalHandlerOptions.NO)
+    dds.init(args=list(sys.argv if args is None else args), signal_handler_options=SignalHandlerOptions.NO)
     context = get_default_context()
     stop = _StopFlag()
     signal.signal(signal.SIGINT, stop)
