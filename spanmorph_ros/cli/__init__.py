@@ -4,17 +4,21 @@ Each subcommand module defines ``register(subparsers)`` which adds its parser an
 ``func`` (taking the parsed namespace, returning an exit code). Modules are imported
 lazily by name so that ``spanmorph map`` never pays for rclpy or matplotlib imports.
 Exit codes: 0 success, 1 runtime failure, 2 bad input (argparse convention), 130 interrupted.
-SIGINT and SIGTERM both interrupt (KeyboardInterrupt), also in a process started with SIGINT ignored,
-as a background job is.
+Bad input is reported in one line, ``spanmorph COMMAND: error: ...``, naming what is allowed, also
+for argparse's own errors (no usage block). SIGINT and SIGTERM both interrupt (KeyboardInterrupt),
+also in a process started with SIGINT ignored, as a background job is.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NoReturn
 
 SUBCOMMANDS: dict[str, str] = {
     "map": "span -> tip target -> joint angles, with the FK check",
@@ -34,13 +38,85 @@ class UsageError(Exception):
     """Bad user input: printed as one line, exit code 2."""
 
 
+class _ArgumentError(Exception):
+    """An argparse error of the parser ``prog``: printed by :func:`main` in one line, exit code 2."""
+
+    def __init__(self, prog: str, message: str) -> None:
+        super().__init__(message)
+        self.prog = prog
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose errors raise :class:`_ArgumentError` (no usage block); subcommand parsers inherit it."""
+
+    def error(self, message: str) -> NoReturn:
+        """Raise ``message`` for :func:`main` to print."""
+        raise _ArgumentError(self.prog, message)
+
+
+def number(lo: float | None = None, hi: float | None = None, unit: str = "",
+           kind: type[float] | type[int] = float) -> Callable[[str], float]:
+    """An argparse ``type``: a finite ``kind`` (float or int) in [lo, hi] ``unit``; errors name the range."""
+    def bound(value: float | None, missing: str) -> str:
+        return missing if value is None else str(value) if kind is int else f"{value:g}"
+
+    allowed = f"[{bound(lo, '-inf')}, {bound(hi, 'inf')}]" + (f" {unit}" if unit else "")
+
+    def convert(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}; allowed {allowed}") from None
+        if not math.isfinite(value) or (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{text.strip()} is not in the allowed range {allowed}")
+        return value
+
+    return convert
+
+
+def pathname(text: str) -> Path:
+    """An argparse ``type``: a non-empty path (``Path('')`` would silently mean the working directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path is not allowed; give a file or folder name")
+    return Path(text)
+
+
+def params_file(file: Path, flag: str = "--config") -> Path:
+    """``file`` if it is a readable UTF-8 YAML file, else a one-line :class:`UsageError` (with the line).
+
+    Only the file itself is checked here; its keys and values are checked where they are read.
+    """
+    import yaml
+
+    try:
+        text = file.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise UsageError(f"{flag} {file}: is a directory; allowed a ROS params YAML file") from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{flag} {file}: not a text file (byte {exc.object[exc.start]:#04x} at offset "
+                         f"{exc.start} is not UTF-8); allowed a ROS params YAML file") from None
+    except OSError as exc:
+        raise UsageError(f"{flag} {file}: {exc.strerror.lower() if exc.strerror else exc}") from None
+    try:
+        yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
+        raise UsageError(f"{file}{where}: YAML syntax error: {exc.problem or exc.context}") from None
+    except yaml.reader.ReaderError as exc:  # a control character: the other loader errors are marked
+        raise UsageError(f"{flag} {file}: not a text file (character {exc.character:#04x} at offset "
+                         f"{exc.position}); allowed a ROS params YAML file") from None
+    return file
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``spanmorph`` console script (``argv`` given: called as a function)."""
     if argv is None:  # the process is ours: Ctrl-C, `kill -INT` and `kill -TERM` all stop it cleanly
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.default_int_handler)
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="spanmorph", description="Span-wise morphing wing rig: tools, experiments and bring-up."
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -51,7 +127,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             module.register(sub)
         else:
             sub.add_parser(name, help=help_text)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except _ArgumentError as exc:
+        print(f"{exc.prog}: error: {exc}", file=sys.stderr)
+        return 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

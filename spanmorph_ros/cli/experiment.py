@@ -9,13 +9,19 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 from spanmorph_ros.analysis.experiments import BAR, Progress, SineSpec, plot_runs, run_many, write_csv
-from spanmorph_ros.cli import UsageError
+from spanmorph_ros.cli import UsageError, number, params_file, pathname
 from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.core.plant.rig import JOINTS, load_plant_params
 from spanmorph_ros.graph import default_config
+
+MAX_SAMPLES = 1_000_000
+"""Most samples in one run (cycles * 2 pi / omega / dt): about 100 MB of trajectory, 3 min of simulation."""
+MAX_PRESSURES = 20
+"""Most supply pressures in one experiment (one run each)."""
+MIN_SAMPLES_PER_CYCLE = 10
+"""Fewest samples per input cycle (2 pi / (omega dt)): below, the sine is not resolved."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,15 +36,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         k.add_argument("--joint", choices=JOINTS, default="shoulder")
         k.add_argument("--pressures", "--supply", dest="pressures", default="1,2,3,4,5,6" if
                        name == "single-joint" else "3", help="supply pressures [bar gauge], comma-separated")
-        k.add_argument("--omega", type=float, default=0.1, help="input frequency [rad/s]")
-        k.add_argument("--offset", type=float, default=offset, help="sine offset [V]")
-        k.add_argument("--amplitude", type=float, default=amplitude, help="sine amplitude [V]")
-        k.add_argument("--cycles", type=float, default=3.0, help="number of input cycles")
-        k.add_argument("--dt", type=float, default=0.01, help="control/sample period [s]")
-        k.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-        k.add_argument("--workers", type=int, default=2, help="parallel processes")
-        k.add_argument("--config", type=Path, default=None, help="rig params YAML (plant section)")
-        k.add_argument("--out", type=Path, required=True, help="output folder")
+        k.add_argument("--omega", type=number(1e-3, 100.0, "rad/s"), default=0.1,
+                       help="input frequency [rad/s], 0.001-100")
+        k.add_argument("--offset", type=number(0.0, 10.0, "V"), default=offset, help="sine offset [V], 0-10")
+        k.add_argument("--amplitude", type=number(0.0, 5.0, "V"), default=amplitude,
+                       help="sine amplitude [V], 0-5 (offset +/- amplitude within 0-10 V)")
+        k.add_argument("--cycles", type=number(0.01, 1000.0, "cycles"), default=3.0,
+                       help="number of input cycles, 0.01-1000")
+        k.add_argument("--dt", type=number(1e-4, 0.1, "s"), default=0.01, help="control/sample period [s], "
+                       "1e-4-0.1")
+        k.add_argument("--seed", type=number(0, 2**31 - 1, kind=int), default=0, help="sensor-noise seed")
+        k.add_argument("--workers", type=number(1, 64, kind=int), default=2, help="parallel processes, 1-64")
+        k.add_argument("--config", type=pathname, default=None, help="rig params YAML (plant section)")
+        k.add_argument("--out", type=pathname, required=True, help="output folder")
     p.set_defaults(func=run)
 
 
@@ -49,17 +59,33 @@ def _pressures(text: str) -> list[float]:
         raise UsageError(f"--pressures {text!r}: expected comma-separated numbers in bar") from None
     if not values or any(not (0.0 < v < math.inf) for v in values):
         raise UsageError(f"--pressures {text!r}: each must be a positive number of bar")
+    if len(values) > MAX_PRESSURES:
+        raise UsageError(f"--pressures: {len(values)} pressures; allowed at most {MAX_PRESSURES}")
     return values
+
+
+def _check_length(omega: float, cycles: float, dt: float) -> None:
+    """Refuse runs of more than :data:`MAX_SAMPLES` samples or too few per cycle (omega rad/s, dt s)."""
+    per_cycle = 2.0 * math.pi / omega / dt
+    if per_cycle < MIN_SAMPLES_PER_CYCLE:
+        limit = 2.0 * math.pi / dt / MIN_SAMPLES_PER_CYCLE
+        raise UsageError(f"--omega {omega:g} rad/s with --dt {dt:g} s gives {per_cycle:.3g} samples per "
+                         f"cycle; allowed at least {MIN_SAMPLES_PER_CYCLE} (omega <= {limit:.4g} rad/s)")
+    if cycles * per_cycle > MAX_SAMPLES:
+        raise UsageError(f"--cycles {cycles:g} at --omega {omega:g} rad/s and --dt {dt:g} s is "
+                         f"{cycles * per_cycle:.3g} samples per run; allowed at most {MAX_SAMPLES:.0e} "
+                         f"(cycles <= {MAX_SAMPLES / per_cycle:.4g})")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the experiment, write CSV + PNGs, print where they went."""
     pressures = _pressures(args.pressures)
-    if not (0.0 < args.omega < math.inf) or not (0.0 < args.dt <= 0.1) or args.cycles <= 0:
-        raise UsageError("need omega > 0 rad/s, 0 < dt <= 0.1 s and cycles > 0")
-    if not (0.0 <= args.offset - abs(args.amplitude) and args.offset + abs(args.amplitude) <= 10.0):
-        raise UsageError(f"u = {args.offset:g} +/- {abs(args.amplitude):g} V leaves the valve's 0-10 V range")
-    config = args.config or default_config()
+    _check_length(args.omega, args.cycles, args.dt)
+    if not (0.0 <= args.offset - args.amplitude and args.offset + args.amplitude <= 10.0):
+        raise UsageError(f"u = {args.offset:g} +/- {args.amplitude:g} V leaves the valve's 0-10 V range")
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a folder")
+    config = params_file(args.config) if args.config else default_config()
     try:
         params = load_plant_params(config)
         limit = params.pam.get(getattr(params, args.joint).pam_type).p_max
@@ -70,11 +96,14 @@ def run(args: argparse.Namespace) -> int:
                          f"{limit / BAR:g} bar; allowed (0, {limit / BAR:g}] bar")
     specs = [SineSpec(args.joint, p * BAR, args.offset, args.amplitude, args.omega, args.cycles, args.dt,
                       args.seed) for p in pressures]
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {args.out}: cannot create the folder: {exc.strerror}") from None
     runs = run_many(params, specs, workers=args.workers, progress=Progress(f"{args.kind} {args.joint}"))
-    args.out.mkdir(parents=True, exist_ok=True)
     write_csv(runs, args.out / "runs.csv")
-    for path in [args.out / "runs.csv", *plot_runs(runs, args.out)]:
-        print(path)
+    for written in [args.out / "runs.csv", *plot_runs(runs, args.out)]:
+        print(written)
     for r in runs:
         swing = math.degrees(float(r.theta.max() - r.theta.min()))
         print(f"{r.supply / BAR:g} bar: joint swing {swing:.1f} deg, peak pressures "

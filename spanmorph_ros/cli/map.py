@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from spanmorph_ros.cli import UsageError
+from spanmorph_ros.cli import UsageError, params_file, pathname
 from spanmorph_ros.core.config import ConfigError, build, read_ros_params
 from spanmorph_ros.core.kinematics import IK_MODES, KinematicsParams, UnreachableError, datum_angles, forward
 from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, span_to_joints
@@ -25,12 +25,13 @@ def register(subparsers: Any) -> None:
     parser.add_argument("span", metavar="SPAN", help="span command in %% of the maximum semi-span")
     parser.add_argument("--mode", help="IK mode, one of " + ", ".join(IK_MODES) + " (default: from config)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--config", type=Path, metavar="FILE", help="ROS params YAML (geometry, span_map)")
+    parser.add_argument("--config", type=pathname, metavar="FILE",
+                        help="ROS params YAML (geometry, span_map)")
     parser.set_defaults(func=run)
 
 
-def load_params(path: Path | None, mode: str | None) -> tuple[MappingParams, KinematicsParams]:
-    """Mapping and kinematics parameters from ``path`` (or defaults), with ``mode`` overriding ik_mode.
+def load_params(config: Path | None, mode: str | None) -> tuple[MappingParams, KinematicsParams]:
+    """Mapping and kinematics parameters from ``config`` (or defaults), with ``mode`` overriding ik_mode.
 
     Raises:
         UsageError: unknown mode, or an unreadable or invalid config file.
@@ -38,29 +39,47 @@ def load_params(path: Path | None, mode: str | None) -> tuple[MappingParams, Kin
     if mode is not None and mode not in IK_MODES:
         raise UsageError(f"--mode {mode!r} is not allowed; allowed one of {', '.join(IK_MODES)}")
     try:
-        tree = read_ros_params(path) if path is not None else {}
+        tree = read_ros_params(params_file(config)) if config is not None else {}
         sections = {name: tree.get(name) or {} for name in ("geometry", "span_map")}
         for name, body in sections.items():
             if not isinstance(body, dict):
-                raise ConfigError(name, f"expected a mapping (section), got {body!r}", path)
+                raise ConfigError(name, f"expected a mapping (section), got {body!r}", config)
         geometry = {**sections["geometry"], **({"ik_mode": mode} if mode else {})}
-        return (build(MappingParams, sections["span_map"], prefix="span_map.", source=path),
-                build(KinematicsParams, geometry, prefix="geometry.", source=path))
+        return (build(MappingParams, sections["span_map"], prefix="span_map.", source=config),
+                build(KinematicsParams, geometry, prefix="geometry.", source=config))
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
+
+
+def _exact(value: float) -> str:
+    """``value`` as ``:g`` prints it when that is exact (25), else every digit (25.0000001)."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
+
+
+def parse_span(text: str, mapping: MappingParams) -> float:
+    """SPAN [%] as given; a :class:`UsageError` naming the operating domain if it is not a number."""
+    try:
+        return float(text)
+    except ValueError:
+        raise UsageError(f"SPAN {text!r} is not a number; allowed [{_exact(mapping.domain_lo)}, "
+                         f"{_exact(mapping.domain_hi)}] % of max span") from None
+
+
+def span_error(text: str, exc: SpanDomainError) -> str:
+    """``exc``'s message with SPAN as the user typed it (the core rounds to 6 digits: 24.999999 -> 25)."""
+    what = "is outside the operating domain" if math.isfinite(exc.span_pct) else "is not a finite number"
+    return f"span {text.strip()} % {what}; allowed [{_exact(exc.lo)}, {_exact(exc.hi)}] % of max span"
 
 
 def run(args: argparse.Namespace) -> int:
     """Map one span command and print the result (text or ``--json``)."""
     mapping, kinematics = load_params(args.config, args.mode)
     try:
-        span = float(args.span)
-    except ValueError:
-        raise UsageError(f"SPAN {args.span!r} is not a number; allowed [{mapping.domain_lo:g}, "
-                         f"{mapping.domain_hi:g}] % of max span") from None
-    try:
-        target, joints = span_to_joints(span, mapping, kinematics)
-    except (SpanDomainError, UnreachableError) as exc:
+        target, joints = span_to_joints(parse_span(args.span, mapping), mapping, kinematics)
+    except SpanDomainError as exc:
+        raise UsageError(span_error(args.span, exc)) from None
+    except UnreachableError as exc:
         raise UsageError(str(exc)) from None
     tip = forward(*joints.angles, kinematics)
     fk_error_mm = math.hypot(tip.x3 - target.x3, tip.y3 - target.y3) * 1e3

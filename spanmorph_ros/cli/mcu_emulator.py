@@ -26,16 +26,19 @@ import os
 import select
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-from spanmorph_ros.cli import UsageError
+from spanmorph_ros.cli import UsageError, params_file, pathname
 from spanmorph_ros.core.config import ConfigError, build
 
 LINE_FAULTS = {"corrupt": "corrupt", "garbage": "garbage_rate", "drop": "drop", "truncate": "truncate"}
 """SPEC names of the line faults -> FaultParams fields."""
 ACTIONS = ("stall", "unplug")
 """SPEC names of the timed faults (a duration in ms)."""
+MAX_DURATION_MS = 3_600_000
+"""Longest stall or unplug [ms]."""
+MAX_AT = 86_400.0
+"""Latest start of a timed fault after the emulator's start [s]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,11 +60,17 @@ def parse_fault(text: str) -> FaultSpec:
     if at and name not in ACTIONS:
         raise UsageError(f"fault {text!r}: only {' and '.join(ACTIONS)} take @SECONDS")
     try:
-        spec = FaultSpec(name, float(value), float(at) if at else None)
+        level = float(value)
     except ValueError:
-        raise UsageError(f"fault {text!r}: {value!r} or {at!r} is not a number") from None
-    if name in ACTIONS and not 0 < spec.value <= 3_600_000:
-        raise UsageError(f"fault {text!r}: the duration must be in (0, 3600000] ms")
+        raise UsageError(f"fault {text!r}: {value!r} is not a number") from None
+    try:
+        spec = FaultSpec(name, level, float(at) if at else None)
+    except ValueError:
+        raise UsageError(f"fault {text!r}: @{at} is not a number of seconds") from None
+    if name in ACTIONS and not 0 < spec.value <= MAX_DURATION_MS:
+        raise UsageError(f"fault {text!r}: the duration must be in (0, {MAX_DURATION_MS}] ms")
+    if spec.at is not None and not 0.0 <= spec.at <= MAX_AT:
+        raise UsageError(f"fault {text!r}: @{at} is not in the allowed range [0, {MAX_AT:g}] s")
     return spec
 
 
@@ -72,18 +81,26 @@ def _fault_argument(text: str) -> FaultSpec:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _integer(text: str) -> int:
+    """An integer in any base Python reads (``0x1F``, ``0o17``, ``42``)."""
+    try:
+        return int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (e.g. 42 or 0x2A)") from None
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``mcu-emulator`` subcommand."""
     p = sub.add_parser("mcu-emulator", help="emulate the rig's microcontroller on a pseudo-terminal",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", type=Path, default=None, help="rig params YAML: its plant section "
+    p.add_argument("--config", type=pathname, default=None, help="rig params YAML: its plant section "
                    "(default: the 6 bar 20/10 rig)")
-    p.add_argument("--link", type=Path, default=None,
+    p.add_argument("--link", type=pathname, default=None,
                    help="keep a symlink at this path pointing at the current pty")
     p.add_argument("--baud", type=int, default=None, help="the board's UART rate (default 115200)")
     p.add_argument("--protocol", default=None, metavar="MAJOR.MINOR",
                    help="protocol version the firmware reports (default 1.0)")
-    p.add_argument("--firmware-id", type=lambda s: int(s, 0), default=None, help="HELLO_ACK firmware id")
+    p.add_argument("--firmware-id", type=_integer, default=None, help="HELLO_ACK firmware id")
     p.add_argument("--seed", type=int, default=None, help="seed of the sensor noise and of the faults")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC", type=_fault_argument,
                    help="inject a fault (repeatable; see above)")
@@ -128,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     from spanmorph_ros.mcu.emulator import Emulator, Event, FaultParams
 
     params = board_params(args)
-    config = args.config or default_config()
+    config = params_file(args.config) if args.config else default_config()
     try:
         rig = Rig.from_yaml(config, seed=params.seed)
     except ConfigError as exc:

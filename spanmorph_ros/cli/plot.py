@@ -9,11 +9,10 @@ path, not a bag, topics missing).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 from spanmorph_ros.analysis import fig15
-from spanmorph_ros.cli import UsageError
+from spanmorph_ros.cli import UsageError, pathname
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.recording.errors import BagError
 
@@ -23,8 +22,8 @@ def register(subparsers: Any) -> None:
     d = fig15.Fig15Options()
     parser = subparsers.add_parser("plot", help="the paper's Fig 15 stage plots and tracking figures",
                                    description=__doc__.splitlines()[0])
-    parser.add_argument("path", type=Path, metavar="PATH", help="bag folder or .mcap file")
-    parser.add_argument("-o", "--output", type=Path, required=True, metavar="FILE",
+    parser.add_argument("path", type=pathname, metavar="PATH", help="bag folder or .mcap file")
+    parser.add_argument("-o", "--output", type=pathname, required=True, metavar="FILE",
                         help="figure file (.png, .pdf, .svg)")
     parser.add_argument("--start", type=float, default=d.start, metavar="S",
                         help="window start after the first message [s]")
@@ -45,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if not args.output.parent.is_dir():
         raise UsageError(f"{args.output}: folder {args.output.parent} does not exist")
+    if args.output.is_dir():
+        raise UsageError(f"-o {args.output}: is a folder; allowed a figure file (.png, .pdf, .svg)")
     try:
         stages = fig15.load_stages(args.path, options)
     except BagError as exc:

@@ -8,7 +8,8 @@ acknowledgement and exits.
 ``spanmorph setpoint --profile sine --offset 50 --amplitude 20 --omega 0.5`` sets the given
 ``profile.*`` parameters of ``--node`` (default span_command) in one call of its
 ``set_parameters_atomically`` service (rcl_interfaces/srv/SetParametersAtomically), so the
-profile switches once, with every value, or not at all; the node's reason is printed if it refuses.
+profile switches once, with every value, or not at all; the node's reason is printed if it refuses
+(naming any parameter it does not have: rclpy's own reason lists none).
 
 Exit codes: 0 done; 1 no subscriber or service within the timeout, or the node refused; 2 bad input.
 """
@@ -17,20 +18,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from spanmorph_ros.cli import UsageError
-from spanmorph_ros.cli.map import load_params
+from spanmorph_ros.cli import UsageError, number, pathname
+from spanmorph_ros.cli.map import load_params, parse_span, span_error
 from spanmorph_ros.core.config import iter_specs
 from spanmorph_ros.core.mapping import SpanDomainError, span_to_tip
 from spanmorph_ros.core.profiles import ProfileParams
 
-DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 PROFILE_PREFIX = "profile."
 _OPTION = {"kind": "profile"}
 """Command-line option names that differ from their parameter names."""
@@ -51,16 +50,19 @@ def register(subparsers: Any) -> None:
     for name, hint, _default, spec in iter_specs(ProfileParams):
         text = spec.doc.replace("%", "%%") + (f"; {spec.describe_range().replace('%', '%%')}"
                                                 if spec.choices or spec.lo is not None else "")
+        flag = f"--{_option(name)}"
         if hint is bool:
-            group.add_argument(f"--{_option(name)}", dest=name, action=argparse.BooleanOptionalAction,
-                               help=text)
-        else:
-            group.add_argument(f"--{_option(name)}", dest=name, type=hint, metavar=name.upper(), help=text)
+            group.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, help=text)
+        elif hint is str:
+            group.add_argument(flag, dest=name, choices=spec.choices, metavar=name.upper(), help=text)
+        else:  # the node's own range, checked before any ROS traffic
+            group.add_argument(flag, dest=name, type=number(spec.lo, spec.hi, spec.unit, hint),
+                               metavar=name.upper(), help=text)
     parser.add_argument("--node", default="span_command",
-                        help="span_command's node name (default: %(default)s)")
-    parser.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                        help="span_command's node name, optionally with its namespace (default: %(default)s)")
+    parser.add_argument("--timeout", type=number(0.01, 3600.0, "s"), default=5.0, metavar="S",
                         help="how long to wait for a subscriber or the service [s] (default: %(default)s)")
-    parser.add_argument("--config", type=Path, metavar="FILE",
+    parser.add_argument("--config", type=pathname, metavar="FILE",
                         help="ROS params YAML whose span_map domain checks SPAN (default: the rig's default)")
     parser.set_defaults(func=run)
 
@@ -80,13 +82,30 @@ def _checked_span(text: str, config: Path | None) -> float:
             config = CONFIG_DIR / DEFAULT_CONFIG
         config = config if config.is_file() else None
     mapping, _ = load_params(config, None)
+    value = parse_span(text, mapping)
     try:
-        value = float(text)
         span_to_tip(value, dataclasses.replace(mapping, out_of_domain="error"))
-    except ValueError as exc:  # SpanDomainError is a ValueError too
-        problem = str(exc) if isinstance(exc, SpanDomainError) else f"SPAN {text!r} is not a number"
-        raise UsageError(problem) from None
+    except SpanDomainError as exc:
+        raise UsageError(span_error(text, exc)) from None
     return value
+
+
+def _node_name(text: str) -> str:
+    """``text`` without leading or trailing '/', if rcl accepts it as a node name under a namespace."""
+    from rclpy.exceptions import NameValidationException
+    from rclpy.validate_namespace import validate_namespace
+    from rclpy.validate_node_name import validate_node_name
+
+    path = "/" + text.strip("/")
+    try:
+        validate_node_name(path.rpartition("/")[2])
+        validate_namespace(path)  # namespace and name as one path: repeated '/', bad namespace tokens
+    except NameValidationException as exc:
+        reason = str(exc).splitlines()[0].partition(": ")[2].rstrip(":")
+        raise UsageError(f"--node {text!r}: {reason}; allowed a node name of letters, digits and '_' (not "
+                         "starting with a digit), optionally under a namespace, e.g. span_command, "
+                         "/rig/span_command") from None
+    return text.strip("/")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -94,18 +113,18 @@ def run(args: argparse.Namespace) -> int:
     changes = _profile_changes(args)
     if (args.value is None) == (not changes):
         raise UsageError("give either a SPAN value or profile options (--profile, --offset, ...)")
-    if not (math.isfinite(args.timeout) and args.timeout > 0.0):
-        raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout:g}")
     span = _checked_span(args.value, args.config) if args.value is not None else None
-    os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    target = _node_name(args.node)
     import rclpy
 
-    rclpy.init(args=[])
+    from spanmorph_ros.ros import dds
+
+    dds.init(args=[])
     node = rclpy.create_node(f"spanmorph_setpoint_{os.getpid()}", start_parameter_services=False)
     try:
         if span is not None:
             return _publish(node, span, args.timeout)
-        return _set_profile(node, args.node.strip("/"), changes, args.timeout)
+        return _set_profile(node, target, changes, args.timeout)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -156,6 +175,31 @@ def _set_profile(node: Any, target: str, changes: dict[str, Any], timeout: float
     result = future.result().result
     listing = ", ".join(f"{PROFILE_PREFIX}{name} = {value}" for name, value in changes.items())
     if not result.successful:
-        return _fail(f"{target} rejected {listing}: {result.reason}")
+        missing = _undeclared(node, target, [p.name for p in params], timeout)
+        reason = (f"it has no parameter {', '.join(missing)} (is {target} a span_command node?)" if missing
+                  else result.reason)
+        return _fail(f"{target} rejected {listing}: {reason}")
     print(f"{target}: set {listing}")
     return 0
+
+
+def _undeclared(node: Any, target: str, names: list[str], timeout: float) -> list[str]:
+    """Those of ``names`` that node ``target`` has not declared (its list_parameters service).
+
+    rclpy's refusal of an undeclared parameter names none of them ("parameter(s): []": it lists what
+    is left of a generator after ``any()`` consumed it), so they are asked for here.
+    """
+    import rclpy
+    from rcl_interfaces.srv import ListParameters
+
+    client = node.create_client(ListParameters, f"/{target}/list_parameters")
+    if not client.wait_for_service(timeout_sec=timeout):
+        return []
+    request = ListParameters.Request(prefixes=sorted({name.rpartition(".")[0] for name in names}),
+                                     depth=ListParameters.Request.DEPTH_RECURSIVE)
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    if not future.done():
+        return []
+    declared = set(future.result().result.names)
+    return [name for name in names if name not in declared]

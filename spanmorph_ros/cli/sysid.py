@@ -22,12 +22,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from spanmorph_ros.cli import UsageError
-from spanmorph_ros.core.config import ConfigError, build
+from spanmorph_ros.cli import UsageError, number, params_file, pathname
+from spanmorph_ros.core.config import ConfigError, build, iter_specs
 from spanmorph_ros.core.sysid import SysidError
 from spanmorph_ros.recording.errors import BagError
 
 BAR = 1.0e5
+MAX_WORKERS = 64
+"""Most parallel sweep processes."""
 
 
 def register(subparsers: Any) -> None:
@@ -46,7 +48,7 @@ def register(subparsers: Any) -> None:
                    help="run the sweep in real time through the live ROS graph (sim or serial)")
     p.add_argument("--port", help="serial device of the board, for --live --backend serial "
                    "(default: the rig YAML's serial.port)")
-    p.add_argument("--bag", type=Path, help="recorded sweep (bag folder or .mcap), for --backend bag")
+    p.add_argument("--bag", type=pathname, help="recorded sweep (bag folder or .mcap), for --backend bag")
     p.add_argument("--supply", type=float, default=3.0, help="supply pressure [bar gauge] (sim; default 3)")
     p.add_argument("--freqs", help="frequencies [rad/s], comma-separated (default: the paper's 11, 0.1-100)")
     p.add_argument("--amplitude", type=float, help="input sine amplitude [V] (default 2: 3-7 V)")
@@ -63,11 +65,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--state-topic", default=None, help="joint state topic of a recorded sweep "
                    "(bag; default /joints/state)")
     p.add_argument("--u-centre", type=float, help="valve centre of a recorded command [V] (bag; default 5)")
-    p.add_argument("--config", type=Path, help="rig params YAML: plant section (sim), dac section and node "
-                   "params (--live); default: the rig's")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (sim)")
+    p.add_argument("--config", type=pathname, help="rig params YAML: plant section (sim), dac section and "
+                   "node params (--live); default: the rig's")
+    p.add_argument("--workers", type=number(1, MAX_WORKERS, kind=int),
+                   default=min(os.cpu_count() or 1, MAX_WORKERS),
+                   help=f"parallel processes (sim), 1-{MAX_WORKERS}")
     p.add_argument("--seed", type=int, help="sensor-noise seed (sim)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=pathname, required=True, help="output folder")
     p.set_defaults(func=run_sweep)
 
 
@@ -94,6 +98,10 @@ def _options(args: argparse.Namespace) -> Any:
     try:
         return build(SweepOptions, values)
     except ConfigError as exc:
+        if exc.key == "supply":  # given in bar gauge, checked in Pa
+            spec = next(s for name, _, _, s in iter_specs(SweepOptions) if name == "supply")
+            raise UsageError(f"--supply {args.supply:g} bar is not in the allowed range "
+                             f"[{spec.lo / BAR:g}, {spec.hi / BAR:g}] bar gauge") from None
         raise UsageError(f"bad sweep option {exc}") from None
 
 
@@ -130,7 +138,7 @@ def run_sweep(args: argparse.Namespace) -> int:
             config = args.config or default_config()
             params = _checked_plant(config, joints, args.supply)
             sweep.plan(options)  # Nyquist and cycle checks before any work
-            records = sweep.run_sim_sweep(params, joints, options, workers=max(1, args.workers),
+            records = sweep.run_sim_sweep(params, joints, options, workers=args.workers,
                                           progress=Progress(f"sweep {','.join(joints)}", after=0.5))
             centres = {j: getattr(params, j).valve.u_centre for j in joints}
             source: dict[str, Any] = {"backend": "sim", "config": str(config), "supply_bar": args.supply,
@@ -168,12 +176,12 @@ def _checked_plant(config: Path, joints: list[str], supply_bar: float) -> Any:
     """The plant of ``config``; refuses a supply [bar gauge] above a swept joint's muscle limit."""
     from spanmorph_ros.core.plant.rig import load_plant_params
 
-    params = load_plant_params(config)
+    params = load_plant_params(params_file(config))
     for j in joints:
         limit = params.pam.get(getattr(params, j).pam_type).p_max
         if supply_bar * BAR > limit:
             raise UsageError(f"--supply {supply_bar:g} bar exceeds the {j} muscles' limit "
-                             f"{limit / BAR:g} bar")
+                             f"{limit / BAR:g} bar; allowed (0, {limit / BAR:g}] bar")
     return params
 
 
@@ -184,9 +192,7 @@ def _live(args: argparse.Namespace, joints: list[str], options: Any) -> tuple[di
     from spanmorph_ros.analysis.live_sweep import run_live_sweep
     from spanmorph_ros.graph import default_config
 
-    config = (args.config or default_config()).resolve()
-    if not config.is_file():
-        raise UsageError(f"params file {config} does not exist")
+    config = params_file((args.config or default_config()).resolve())
     if args.backend == "sim":
         _checked_plant(config, joints, args.supply)
     sweep.plan(options)  # Nyquist and cycle checks before starting any node

@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from spanmorph_ros.cli import UsageError
+from spanmorph_ros.cli import UsageError, pathname
 from spanmorph_ros.core.config import ConfigError, build
 
 
@@ -28,7 +28,7 @@ def register(subparsers: Any) -> None:
     """Add ``tune``."""
     p = subparsers.add_parser("tune", help="PID gains for joint_pid from an identified model",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", type=Path, required=True, help="results.json of `spanmorph sysid sweep`")
+    p.add_argument("--model", type=pathname, required=True, help="results.json of `spanmorph sysid sweep`")
     p.add_argument("--band", required=True, help="band model to tune on, e.g. 1-3 [rad/s]")
     p.add_argument("--joint", help="joint, when results.json holds several")
     p.add_argument("--method", choices=("imc", "skogestad"), required=True, help="tuning rule")
@@ -38,7 +38,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--loop-delay", type=float, default=None, metavar="S",
                    help="dead time of the digital loop added to the model's [s] (default 0.015)")
     p.add_argument("--force", action="store_true", help="tune on a band model flagged by the sweep")
-    p.add_argument("-o", "--output", type=Path, required=True, help="ROS params YAML to write or update")
+    p.add_argument("-o", "--output", type=pathname, required=True, help="ROS params YAML to write or update")
     p.set_defaults(func=run)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -13,6 +14,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
+from spanmorph_ros.cli import main
 from spanmorph_ros.graph import NodeSpec, Supervisor
 
 
@@ -24,12 +26,54 @@ def setpoint(*args: str, env: dict[str, str] | None = None) -> subprocess.Comple
 @pytest.mark.parametrize(("value", "problem"), [
     ("nan", "span nan % is not a finite number; allowed [25, 75] % of max span"),
     ("90", "span 90 % is outside the operating domain; allowed [25, 75] % of max span"),
-    ("sixty", "SPAN 'sixty' is not a number"),
+    ("sixty", "SPAN 'sixty' is not a number; allowed [25, 75] % of max span"),
+    ("24.999999", "span 24.999999 % is outside the operating domain; allowed [25, 75] % of max span"),
 ])
 def test_bad_values_are_refused_before_any_ros_traffic(value, problem):
     done = setpoint(value)
     assert done.returncode == 2
     assert done.stderr == f"spanmorph setpoint: error: {problem}\n"
+
+
+@pytest.mark.parametrize(("node", "reason"), [
+    pytest.param("a b/../", "node name must not contain characters other than alphanumerics or '_'",
+                 id="dots"),
+    pytest.param("a b/span_command",
+                 "namespace must not contain characters other than alphanumerics, '_', or '/'", id="space"),
+    pytest.param("", "node name must not be empty", id="empty"),
+    pytest.param("/", "node name must not be empty", id="slash"),
+    pytest.param("1abc", "node name must not start with a number", id="digit-first"),
+    pytest.param("span-command", "node name must not contain characters other than alphanumerics or '_'",
+                 id="dash"),
+    pytest.param("rig//span_command", "namespace must not contain repeated '/'", id="double-slash"),
+])
+def test_an_invalid_node_name_is_refused_in_one_line(capsys, node, reason):
+    assert main(["setpoint", "--node", node, "--offset", "50"]) == 2
+    assert capsys.readouterr().err == (
+        f"spanmorph setpoint: error: --node {node!r}: {reason}; allowed a node name of letters, digits "
+        "and '_' (not starting with a digit), optionally under a namespace, e.g. span_command, "
+        "/rig/span_command\n")
+
+
+def test_a_node_without_the_parameter_is_named_with_the_parameter(ros):
+    """rclpy's own reason is 'Invalid access to undeclared parameter(s): []'."""
+    node = Node("no_profile")
+    done = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.cli", "setpoint", "--node", "no_profile",
+                             "--offset", "40"], stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while done.poll() is None:
+            assert time.monotonic() < deadline, "spanmorph setpoint did not finish"
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert done.returncode == 1
+        assert done.stderr.read() == ("spanmorph setpoint: no_profile rejected profile.offset = 40.0: it has "
+                                      "no parameter profile.offset (is no_profile a span_command node?)\n")
+    finally:
+        if done.poll() is None:
+            os.killpg(done.pid, signal.SIGKILL)
+        done.wait()
+        done.stderr.close()
+        node.destroy_node()
 
 
 def test_a_value_and_profile_options_do_not_mix():

@@ -29,8 +29,9 @@ def test_sine_voltage_writes_csv_and_figures(tmp_path, capsys):
 @pytest.mark.parametrize(("args", "message"), [
     (["--pressures", "7"], "exceeds the shoulder muscles' limit 6 bar"),
     (["--pressures", "abc"], "expected comma-separated numbers"),
-    (["--offset", "5", "--amplitude", "6"], "leaves the valve's 0-10 V range"),
-    (["--omega", "0"], "need omega > 0"),
+    (["--offset", "8", "--amplitude", "3"], "u = 8 +/- 3 V leaves the valve's 0-10 V range"),
+    (["--omega", "0"], "argument --omega: 0 is not in the allowed range [0.001, 100] rad/s"),
+    (["--cycles", "1e9"], "argument --cycles: 1e9 is not in the allowed range [0.01, 1000] cycles"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     code = main(["experiment", "sine-voltage", "--out", str(tmp_path / "x"), *args])
