@@ -7,6 +7,7 @@ it as a real process with a params file, as bringup does. Discovery is awaited b
 from __future__ import annotations
 
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -20,7 +21,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
-from spanmorph_msgs.msg import PidState, ValveCommand
+from spanmorph_msgs.msg import PidState, RawSample, ValveCommand
 
 from spanmorph_ros.nodes.joint_pid import STATUS, JointPid
 from spanmorph_ros.ros.convert import joint_state, stamp_ns
@@ -47,6 +48,7 @@ class Rig:
         self.states: list[PidState] = []
         self.diags: list[tuple[int, str, int]] = []  # (level, message, stamp ns) of our status
         self.sent_stamps: list[int] = []  # stamps [ns] of the /joints/state messages sent
+        self.target_stamps: list[int] = []  # and of the /joints/target messages
         subs = [
             self.tester.create_subscription(ValveCommand, f"/valve/{joint}/command", self.commands.append,
                                             50),
@@ -65,32 +67,34 @@ class Rig:
                 self.diags.append((s.level[0], s.message, stamp_ns(msg.header.stamp)))
 
     def spin_until(self, done: Callable[[], bool], timeout: float = 3.0,
-                   feed: tuple[float, float] | None = None, target_only: bool = False,
+                   feed: tuple[float, float] | None = None, skip: str | None = None,
                    target_msg: JointState | None = None, state_msg: JointState | None = None) -> None:
         """Spin until ``done()``; meanwhile publish (target, measurement) every 10 ms if ``feed``.
 
-        ``target_msg`` / ``state_msg`` replace the target / state built from ``feed`` (stamped now).
+        ``skip`` names a topic not to publish; ``target_msg`` / ``state_msg`` replace the target /
+        state built from ``feed`` (stamped now).
         """
         spin_until(lambda: self.executor.spin_once(timeout_sec=0.005), done, timeout,
-                   None if feed is None else lambda: self.publish(*feed, target_only, target_msg, state_msg))
+                   None if feed is None else lambda: self.publish(*feed, skip, target_msg, state_msg))
 
-    def publish(self, target: float, measured: float, target_only: bool = False,
+    def publish(self, target: float, measured: float, skip: str | None = None,
                 target_msg: JointState | None = None, state_msg: JointState | None = None) -> None:
         stamp = self.tester.get_clock().now().to_msg()
         targets, states = [0.0, 0.0], [1.0, 1.0, 1.0]
         i = ("shoulder", "elbow").index(self.joint)
         targets[i], states[i] = target, measured
-        if target_msg is None:
-            target_msg = joint_state(["shoulder", "elbow"], targets)
-        target_msg.header.stamp = stamp
-        self.target_pub.publish(target_msg)
-        if target_only:
-            return
-        if state_msg is None:
-            state_msg = joint_state(["shoulder", "elbow", "wrist"], states)
-        state_msg.header.stamp = stamp
-        self.state_pub.publish(state_msg)
-        self.sent_stamps.append(stamp_ns(stamp))
+        if skip != "/joints/target":
+            if target_msg is None:
+                target_msg = joint_state(["shoulder", "elbow"], targets)
+            target_msg.header.stamp = stamp
+            self.target_pub.publish(target_msg)
+            self.target_stamps.append(stamp_ns(stamp))
+        if skip != "/joints/state":
+            if state_msg is None:
+                state_msg = joint_state(["shoulder", "elbow", "wrist"], states)
+            state_msg.header.stamp = stamp
+            self.state_pub.publish(state_msg)
+            self.sent_stamps.append(stamp_ns(stamp))
 
     def controlling(self) -> bool:
         """The node has published a PID step of the latest inputs and reports OK."""
@@ -212,22 +216,23 @@ def test_out_of_range_and_read_only_sets_are_rejected(pi):
     assert set_remote(rig, client, "dac.bits", 9).successful is False
 
 
-def test_watchdog_centres_the_valve_and_recovers(pi):
+@pytest.mark.parametrize("stops", ["/joints/state", "/joints/target"])
+def test_watchdog_centres_the_valve_and_recovers(pi, stops):
     rig, node, _ = pi
     rig.spin_until(lambda: len(rig.states) >= 10 and rig.controlling(), feed=(TARGET, MEASURED))
     assert rig.states[-1].i_term > 0.0
     n_cmd = len(rig.commands)
-    # feedback stops (targets keep coming): centre at once, ERROR
+    # one input stops (the other keeps coming): centre at once, ERROR
     rig.spin_until(lambda: any(c.volts == 5.0 for c in rig.commands[n_cmd:]) and rig.level() == ERROR,
-                   feed=(TARGET, MEASURED), target_only=True)
-    stop = rig.sent_stamps[-1]
+                   feed=(TARGET, MEASURED), skip=stops)
+    stop = (rig.sent_stamps if stops == "/joints/state" else rig.target_stamps)[-1]
     centre = next(c for c in rig.commands[n_cmd:] if c.volts == 5.0)
     assert centre.dac_counts == 128
     assert (stamp_ns(centre.header.stamp) - stop) * 1e-9 <= 0.2
     level, message, diag_ns = next(d for d in rig.diags if d[0] == ERROR)
-    assert "/joints/state stale" in message and (diag_ns - stop) * 1e-9 <= 0.2
+    assert f"{stops} stale" in message and (diag_ns - stop) * 1e-9 <= 0.2
     first = rig.commands.index(centre)
-    rig.spin_until(lambda: len(rig.commands) >= first + 4, feed=(TARGET, MEASURED), target_only=True)
+    rig.spin_until(lambda: len(rig.commands) >= first + 4, feed=(TARGET, MEASURED), skip=stops)
     assert all(c.volts == 5.0 for c in rig.commands[first:])  # kept centred while stale
     # feedback returns: control resumes from a reset integral, OK again
     n_state = len(rig.states)
@@ -357,6 +362,42 @@ def test_a_malformed_joint_state_is_refused_whole_and_never_refreshes(kp_only, t
     assert all(MARK not in (s.setpoint, s.measurement) for s in rig.states[n_state:])  # never read partly
     assert any(c.volts == 5.0 for c in rig.commands[n_cmd:])
     rig.spin_until(rig.controlling, feed=(TARGET, MEASURED))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["SIGKILL", "SIGSTOP"])
+def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bound(ros, sig):
+    """A real potentiometer_publisher process between raw samples and the PID, then SIGKILL or SIGSTOP."""
+    proc = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.nodes.potentiometer_publisher",
+                             "--ros-args", "-p", "filter.velocity_tau:=0.0"], start_new_session=True)
+    node = make_pid(**{"pid.kp": 2.0, "pid.ki": 0.0, "watchdog_rate": 100.0})
+    rig = Rig(node)
+    raw = rig.tester.create_publisher(RawSample, "/rig/raw", 10)
+    feedback: list[int] = []  # stamps [ns] of the /joints/state the potentiometer_publisher sent
+    rig.tester.create_subscription(JointState, "/joints/state",
+                                   lambda m: feedback.append(stamp_ns(m.header.stamp)), 100)
+
+    def feed() -> None:
+        stamp = rig.tester.get_clock().now().to_msg()
+        msg = RawSample(joints=["shoulder", "elbow"], pot_counts=[200, 500])  # 0.61 rad: below the target
+        msg.header.stamp = stamp
+        raw.publish(msg)
+        rig.target_pub.publish(joint_state(["shoulder", "elbow"], [1.2, 1.0], stamp=stamp))
+    try:
+        spin_until(lambda: rig.executor.spin_once(timeout_sec=0.005),
+                   lambda: len(rig.states) >= 3 and rig.controlling(), 15.0, feed)
+        os.killpg(proc.pid, sig)
+        n_cmd = len(rig.commands)
+        centred = lambda: any(c.volts == 5.0 for c in rig.commands[n_cmd:]) and rig.level() == ERROR
+        spin_until(lambda: rig.executor.spin_once(timeout_sec=0.005), centred, 3.0, feed)
+        last = max(feedback)
+        centre = next(c for c in rig.commands if c.volts == 5.0 and stamp_ns(c.header.stamp) > last)
+        assert (stamp_ns(centre.header.stamp) - last) * 1e-9 <= 0.2  # by stamps: 0.1 s + a 100 Hz check
+        assert "valve centred: /joints/state stale for" in rig.diags[-1][1]
+    finally:
+        rig.close()
+        node.destroy_node()
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 def test_waits_with_valve_centred_before_any_input(ros):
