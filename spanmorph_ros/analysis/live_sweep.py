@@ -145,9 +145,10 @@ def _drive(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple
     from sensor_msgs.msg import JointState
     from spanmorph_msgs.msg import ValveCommand
 
+    from spanmorph_ros.ros import dds
     from spanmorph_ros.ros.convert import ns_stamp
 
-    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     node = Node("sysid_sweep")
     try:
         pubs = {j: node.create_publisher(ValveCommand, VALVE_COMMAND.format(joint=j), 10)

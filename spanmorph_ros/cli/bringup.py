@@ -76,7 +76,9 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    from spanmorph_ros.ros import dds
+
+    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     observer = Node("spanmorph_bringup")
     t0 = time.monotonic()
     missing = list(names)

@@ -32,7 +32,7 @@ class SpanDomainError(ValueError):
         self.lo = lo
         self.hi = hi
         what = "is outside the operating domain" if math.isfinite(span_pct) else "is not a finite number"
-        super().__init__(f"span {span_pct:g} % {what}; allowed [{lo:g}, {hi:g}] % of max span")
+        super().__init__(f"span {span_pct:.15g} % {what}; allowed [{lo:g}, {hi:g}] % of max span")
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,12 @@ from __future__ import annotations
 import pytest
 import rclpy
 
+from spanmorph_ros.ros import dds
+
 
 @pytest.fixture()
 def ros():
     """An rclpy context for one test."""
-    rclpy.init()
+    dds.init()
     yield
     rclpy.try_shutdown()

@@ -26,6 +26,7 @@ from spanmorph_msgs.msg import PidState, ValveCommand, WingTarget
 from std_msgs.msg import Float64
 
 from spanmorph_ros.graph import Supervisor, default_config, rig_graph
+from spanmorph_ros.ros import dds
 
 SPAN_TOL = 1.0
 SETTLE = 8.0
@@ -104,7 +105,7 @@ def graph(tmp_path_factory):
     logs = Path(tmp_path_factory.mktemp("graph_logs"))
     sup = Supervisor(log_dir=logs)
     children = {spec.name: sup.start(spec, CONFIG) for spec in rig_graph("sim")}
-    rclpy.init()
+    dds.init()
     listener = Listener()
     try:
         assert listener.spin_until(lambda: len(listener.span) > 20, 30.0), "no /wing/measured from the graph"

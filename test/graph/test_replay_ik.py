@@ -15,6 +15,7 @@ from spanmorph_msgs.msg import WingTarget
 
 from spanmorph_ros.graph import NodeSpec, Supervisor, default_config, rig_graph
 from spanmorph_ros.recording.reader import Bag
+from spanmorph_ros.ros import dds
 
 CONFIG = default_config()
 
@@ -53,7 +54,7 @@ def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path):
     domain = (int(os.environ["ROS_DOMAIN_ID"]) + 50) % 100 + 1
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
     replay = Supervisor(env)
-    rclpy.init(domain_id=domain)
+    dds.init(domain_id=domain)
     node = Node("replay_listener")
     replayed: dict[tuple[int, int], tuple[float, float, float, float]] = {}
     sub = node.create_subscription(WingTarget, "/wing/measured",

@@ -13,6 +13,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from spanmorph_ros.core.config import param
+from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import SHUTDOWN_GRACE
 
@@ -26,7 +27,7 @@ class Gains:
 
 @pytest.fixture()
 def node():
-    rclpy.init()
+    dds.init()
     n = Node("glue_test")
     yield n
     n.destroy_node()

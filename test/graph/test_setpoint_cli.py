@@ -16,6 +16,7 @@ from std_msgs.msg import Float64
 
 from spanmorph_ros.cli import main
 from spanmorph_ros.graph import NodeSpec, Supervisor
+from spanmorph_ros.ros import dds
 
 
 def setpoint(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -101,7 +102,7 @@ def span_command(tmp_path):
 
 
 def test_value_and_profile_switch_reach_span_command(span_command):
-    rclpy.init()
+    dds.init()
     try:
         node = Node("cli_probe")
         commands: list[float] = []
