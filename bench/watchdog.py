@@ -49,6 +49,7 @@ from spanmorph_msgs.msg import ValveCommand
 
 from spanmorph_ros.graph import Supervisor, default_config, rig_graph
 from spanmorph_ros.graph.supervisor import Child
+from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.topics import ACTIVE_JOINTS, DIAGNOSTICS, JOINTS_STATE, VALVE_COMMAND
 
@@ -214,7 +215,7 @@ def main() -> None:
     args = parser.parse_args()
     print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f}, bound {BOUND * 1e3:.0f} ms", flush=True)
-    rclpy.init()
+    dds.init()
     lines = []
     try:
         with tempfile.TemporaryDirectory(prefix="watchdog_bench_") as tmp:

@@ -30,6 +30,8 @@ from rclpy.node import Node
 from spanmorph_msgs.msg import WingTarget
 from std_msgs.msg import Float64
 
+from spanmorph_ros.ros import dds
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config" / "rig_6bar_20_10.yaml"
 TOLERANCE = 1.0  # [% span], as test_closed_loop.SPAN_TOL
@@ -166,7 +168,7 @@ class Probe:
 
 @pytest.fixture(scope="module")
 def ros():
-    rclpy.init()
+    dds.init()
     yield
     rclpy.try_shutdown()
 

@@ -28,6 +28,7 @@ from spanmorph_msgs.msg import RawSample, ValveCommand
 from spanmorph_ros.core.calibration import Potentiometer, PressureSensor
 from spanmorph_ros.core.plant.rig import PressureLimitError, Rig, load_plant_params
 from spanmorph_ros.nodes.valve_driver import STATUS_BACKEND, STATUS_VALVES, ValveDriver
+from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN
 
@@ -128,7 +129,7 @@ def stop(proc: subprocess.Popen) -> int:
 @pytest.fixture(scope="class")
 def probe():
     """One driver process (real time, default parameters) and its probe, for one test class."""
-    rclpy.init()
+    dds.init()
     proc = start()
     try:
         probe = Probe()
