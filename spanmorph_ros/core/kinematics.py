@@ -41,7 +41,7 @@ IK_MODES = ("coupled_xy", "general_3r", "paper_literal")
 
 _RADIUS_TOL = 1e-12
 """Rounding slack [m] on the annulus test, so FK outputs on its rim stay reachable."""
-_ANGLE_TOL = 1e-6
+ANGLE_TOL = 1e-6
 """Slack [rad] on joint limits, 5x the IK angle error seen at the straight and folded
 singularities; a joint within it of a limit is returned as computed and not flagged."""
 
@@ -187,7 +187,7 @@ def inverse(x3: float, y3: float, theta3: float, params: KinematicsParams) -> Ik
     limited = []
     for name, value, (lo, hi) in joints:
         value = (lo + hi) / 2.0 + math.remainder(value - (lo + hi) / 2.0, _TWO_PI)
-        if not lo - _ANGLE_TOL <= value <= hi + _ANGLE_TOL:
+        if not lo - ANGLE_TOL <= value <= hi + ANGLE_TOL:
             if not clamp:
                 raise UnreachableError(target, mode, f"{name} = {math.degrees(value):.3f} deg is outside "
                                        f"[{math.degrees(lo):.3f}, {math.degrees(hi):.3f}] deg")

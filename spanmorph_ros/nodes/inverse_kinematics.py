@@ -35,6 +35,7 @@ from spanmorph_msgs.msg import WingTarget
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.kinematics import KinematicsParams, UnreachableError, forward, inverse
 from spanmorph_ros.core.mapping import MappingParams, span_from_x3
+from spanmorph_ros.ros.convert import MalformedJointState, check_joint_state
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
@@ -106,7 +107,12 @@ class InverseKinematics(Node):
 
     def _on_state(self, msg: JointState) -> None:
         geometry = self._geometry.value
-        angles = dict(zip(msg.name, msg.position, strict=False))
+        try:
+            check_joint_state(msg)
+        except MalformedJointState as exc:
+            self._health.set("fk", WARN, f"/joints/state refused: {exc}", {"names": list(msg.name)})
+            return
+        angles = dict(zip(msg.name, msg.position, strict=True))
         if "wrist" not in angles and geometry.ik_mode != "general_3r" and "elbow" in angles:
             angles["wrist"] = angles["elbow"]  # the linked wrist follows the elbow
         missing = [j for j in ALL_JOINTS if j not in angles]

@@ -48,7 +48,7 @@ from spanmorph_msgs.msg import PidState, ValveCommand
 from spanmorph_ros.core.config import ConfigError, param
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.freshness import Freshness, State
-from spanmorph_ros.core.kinematics import _ANGLE_TOL, KinematicsParams
+from spanmorph_ros.core.kinematics import ANGLE_TOL, KinematicsParams
 from spanmorph_ros.core.pid import Pid, PidParams
 from spanmorph_ros.ros.convert import JointLookupError, MalformedJointState, joint_position, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
@@ -153,7 +153,7 @@ class JointPid(Node):
             self._note(f"{JOINTS_TARGET} refused: {self.joint} target {target} rad is not finite")
             return
         lo, hi = self._limits
-        if not lo - _ANGLE_TOL <= target <= hi + _ANGLE_TOL:
+        if not lo - ANGLE_TOL <= target <= hi + ANGLE_TOL:
             clamped = min(max(target, lo), hi)
             self._note(f"{JOINTS_TARGET} {self.joint} target {target:.6g} rad ({math.degrees(target):.6g} "
                        f"deg) beyond its limits [{math.degrees(lo):g}, {math.degrees(hi):g}] deg: clamped to "

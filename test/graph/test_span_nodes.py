@@ -273,6 +273,10 @@ def test_forward_kinematics_reproduces_the_span(ros):
         assert measured.header.stamp.sec == 7
     state.publish(JointState(name=["shoulder"], position=[0.5]))
     probe.wait_diag("inverse_kinematics: fk", WARN, "lacks elbow, wrist")
+    count = len(probe.heard["/wing/measured"])
+    state.publish(JointState(name=["shoulder", "elbow", "wrist"], position=[0.5]))  # never read partly
+    probe.wait_diag("inverse_kinematics: fk", WARN, "refused: JointState with 3 names")
+    assert len(probe.heard["/wing/measured"]) == count
     node.destroy_node()
 
 
