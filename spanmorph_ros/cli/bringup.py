@@ -5,6 +5,13 @@ Prints each node as it joins the ROS graph, reports any that exit, and on Ctrl-C
 unless ``--discovery-range`` widens it. The graph's options are those of ``launch/rig.launch.py``
 (``--sim-time`` there is ``sim_time:=true``), from one description (``spanmorph_ros.graph``);
 ``--sim`` and ``--serial PORT`` are shorthands.
+
+Every setting is checked before any node starts (``spanmorph_ros.graph.parameters``): a params
+file's unknown node or key, a ``--set`` that names no node or parameter or whose value is not of
+the parameter's type and range, a YAML error, a file without parameters, an option this graph
+would not use: one line naming the file (or ``--set``), node and key and the closest valid name,
+exit 2. What the files set and this graph does not use (another backend's or the recorder's
+parameters) is printed as a note.
 """
 
 from __future__ import annotations
@@ -14,9 +21,8 @@ import os
 import signal
 import sys
 import time
-from pathlib import Path
 
-from spanmorph_ros.cli import UsageError
+from spanmorph_ros.cli import UsageError, number, pathname
 from spanmorph_ros.graph import DISCOVERY_ENV, Graph, GraphError, Supervisor, build_graph
 from spanmorph_ros.graph.description import Argument, arguments
 
@@ -24,6 +30,8 @@ UP_TIMEOUT = 20.0
 """Seconds to wait for every node to join the graph [s]."""
 STOP_TIMEOUT = 5.0
 """Seconds from SIGINT until the nodes still running are SIGKILLed [s]."""
+MIN_DURATION = 0.1
+"""Shortest ``--duration`` [s] (0, negative and non-finite durations are refused)."""
 STARTING_EXIT = "failed: /{name} exited with code {code}"
 RUNNING_EXIT = "exited: /{name} with code {code}; stopping the graph"
 """How a node's exit is printed, while the graph starts and once it runs."""
@@ -46,7 +54,7 @@ def _add(p: argparse.ArgumentParser | argparse._MutuallyExclusiveGroup, a: Argum
         p.add_argument(a.option, dest=a.name, action="append", default=[], metavar=a.metavar,
                        help=f"{a.description} (repeatable)")
     else:
-        typed = {"path": Path, "number": float, "text": str}[a.kind]
+        typed = {"path": pathname, "number": float, "text": str}[a.kind]
         p.add_argument(a.option, dest=a.name, type=typed, choices=a.choices, metavar=a.metavar,
                        default=typed(a.default) if a.default else None, help=help_text)
 
@@ -62,8 +70,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                          default=argparse.SUPPRESS, help="shorthand for --backend sim")
     backend.add_argument("--serial", action=_Serial, metavar="PORT", default=argparse.SUPPRESS,
                          help="shorthand for --backend serial --port PORT")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--log-dir", type=Path, default=None, help="write each node's output to DIR/<node>.log")
+    p.add_argument("--duration", type=number(MIN_DURATION, unit="s"), default=None,
+                   help=f"stop after this many seconds once every node is up (at least {MIN_DURATION:g})")
+    p.add_argument("--log-dir", type=pathname, default=None, metavar="DIR",
+                   help="write each node's output to DIR/<node>.log")
     p.set_defaults(func=run)
 
 
@@ -126,6 +136,8 @@ def run(args: argparse.Namespace) -> int:
     sup = Supervisor({**os.environ, DISCOVERY_ENV: graph.discovery_range}, args.log_dir)
     print(f"[bringup] params {', '.join(map(str, graph.params_files))}; "
           f"{DISCOVERY_ENV}={sup.env[DISCOVERY_ENV]}", flush=True)
+    for note in graph.notes:
+        print(f"[bringup] note: {note}", flush=True)
     failed = False
     reported: set[str] = set()  # nodes whose exit was already printed
     try:

@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
-from collections.abc import Iterator, Mapping
+from collections.abc import Hashable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -35,7 +36,7 @@ WILDCARD = "/**"
 class ConfigError(ValueError):
     """A configuration value is unknown, mistyped or out of range.
 
-    The message names the source file (if any), the dotted key and what is allowed.
+    The message names the source file (if any), the dotted key (if any) and what is allowed.
     """
 
     def __init__(self, key: str, problem: str, source: str | Path | None = None) -> None:
@@ -43,7 +44,8 @@ class ConfigError(ValueError):
         self.problem = problem
         self.source = str(source) if source is not None else None
         where = f"{self.source}: " if self.source else ""
-        super().__init__(f"{where}{key}: {problem}")
+        what = f"{key}: " if key else ""
+        super().__init__(f"{where}{what}{problem}")
 
     def __reduce__(self) -> tuple[type, tuple[str, str, str | None]]:
         """Pickle by the constructor's arguments (the error crosses process pools)."""
@@ -127,7 +129,14 @@ def _check_scalar(kind: type, value: Any, spec: Spec, key: str, source: str | Pa
     return value
 
 
-def _check_value(hint: Any, value: Any, spec: Spec, key: str, source: str | Path | None) -> Any:
+def check_value(hint: Any, value: Any, spec: Spec, key: str, source: str | Path | None = None) -> Any:
+    """``value`` checked against a field's type ``hint`` and ``spec`` (type, range, choices), as built.
+
+    An integer is a valid float (and becomes one); a list is a valid tuple.
+
+    Raises:
+        ConfigError: naming ``key`` and what is allowed.
+    """
     origin = typing.get_origin(hint)
     if origin is tuple:
         args = typing.get_args(hint)
@@ -171,7 +180,7 @@ def build(cls: type[T], values: Mapping[str, Any] | None, *, prefix: str = "",
                 raise ConfigError(key, f"expected a mapping (section), got {raw!r}", source)
             kwargs[f.name] = build(hints[f.name], raw, prefix=key + ".", source=source)
         else:
-            kwargs[f.name] = _check_value(hints[f.name], raw, f.metadata["spec"], key, source)
+            kwargs[f.name] = check_value(hints[f.name], raw, f.metadata["spec"], key, source)
     obj = cls(**kwargs)
     validate = getattr(obj, "validate", None)
     if callable(validate):
@@ -183,13 +192,21 @@ def build(cls: type[T], values: Mapping[str, Any] | None, *, prefix: str = "",
 
 
 def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
-    """Turn dotted keys (``a.b.c: 1``, as ROS parameters are named) into nested dicts."""
+    """Turn dotted keys (``a.b.c: 1``, as ROS parameters are named) into nested dicts.
+
+    Raises:
+        ConfigError: a name is both a value and a section (``a: 1`` and ``a.b: 2``).
+    """
     out: dict[str, Any] = {}
     for key, value in flat.items():
         node = out
         *parents, leaf = key.split(".")
         for p in parents:
             node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(key, "is inside a section that is also given a value")
+        if isinstance(node.get(leaf), dict):
+            raise ConfigError(key, "is a section and is also given a value")
         node[leaf] = value
     return out
 
@@ -217,52 +234,147 @@ def to_flat(obj: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def read_ros_params(path: str | Path, node: str | None = None) -> dict[str, Any]:
-    """Read a ROS params-format YAML file and return the parameters for ``node``.
+class ParamsLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, typing values as rcl's params parser does and refusing repeated keys.
 
-    The ``/**`` section applies to every node; the section named ``node`` (with or without
-    a leading slash) is merged over it. With ``node=None`` only ``/**`` is returned.
-    Dotted keys are expanded into nested mappings.
+    Where YAML 1.1 and rcl differ, rcl's reading is what a node gets: ``1e5`` (no dot) and
+    ``inf``/``nan`` (any case, signed) are floats here too. A key repeated in one mapping (which rcl
+    and PyYAML resolve silently, the last one winning) is a ``ConstructorError`` with its line.
     """
-    path = Path(path)
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        """Like SafeLoader's, but a repeated key is an error (at the repeat)."""
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base` keys may be overridden
+                continue
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, Hashable) and key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"repeated key {key!r}",
+                                                        key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+ParamsLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+|inf|infinity|nan)$", re.IGNORECASE),
+    list("-+0123456789.iInN"))
+
+
+def yaml_problem(exc: yaml.YAMLError) -> tuple[yaml.Mark | None, str]:
+    """Where a YAML error is (None if unknown) and its problem, in one line."""
+    if isinstance(exc, yaml.MarkedYAMLError):
+        return exc.problem_mark or exc.context_mark, str(exc.problem or exc.context)
+    return None, str(exc).replace("\n", " ")
+
+
+def parse_value(text: str) -> Any:
+    """A parameter value as ``-p name:=TEXT`` types it: a YAML scalar or list, read as rcl reads it.
+
+    Raises:
+        ConfigError: ``text`` is not YAML (no key, no source: the caller names them).
+    """
     try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError("<file>", "no such file", path) from None
+        return yaml.load(text, Loader=ParamsLoader)  # a SafeLoader
     except yaml.YAMLError as exc:
-        raise ConfigError("<file>", f"not valid YAML: {exc}", path) from None
-    if not isinstance(doc, Mapping):
-        raise ConfigError("<file>", "expected a mapping of node names to {ros__parameters: ...}", path)
-    merged: dict[str, Any] = {}
-    bare = node.lstrip("/") if node else ""
-    names = [WILDCARD] + ([bare, "/" + bare] if bare else [])
-    for name in names:
-        if name not in doc:
-            continue
-        body = doc[name]
-        tree = body.get("ros__parameters", ()) if isinstance(body, Mapping) else ()
-        if tree is None:
-            continue
-        if not isinstance(tree, Mapping):
-            raise ConfigError(name, "expected a 'ros__parameters' mapping", path)
-        _deep_merge(merged, _expand(tree))
-    return merged
+        mark, problem = yaml_problem(exc)
+        where = f", at character {mark.column + 1}" if mark is not None else ""
+        raise ConfigError("", f"not a YAML value ({problem}{where})") from None
 
 
-def _expand(tree: Mapping[str, Any]) -> dict[str, Any]:
+def flatten(tree: Mapping[Any, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mappings -> dotted names (``{a: {b: 1}, a.c: 2}`` -> ``{a.b: 1, a.c: 2}``), as rcl names them.
+
+    Raises:
+        ConfigError: one name given twice (``a.b`` and ``a: {b: ...}``), or both as a value and a section.
+    """
     out: dict[str, Any] = {}
     for key, value in tree.items():
-        nested = _expand(value) if isinstance(value, Mapping) else value
-        _deep_merge(out, unflatten({str(key): nested}))
+        name = prefix + str(key)
+        leaves = flatten(value, name + ".") if isinstance(value, Mapping) else {name: value}
+        for sub, leaf in leaves.items():
+            if sub in out:
+                raise ConfigError(sub, "given twice (as a dotted name and in a section)")
+            out[sub] = leaf
+    for name in out:
+        parts = name.split(".")
+        for n in range(1, len(parts)):
+            if ".".join(parts[:n]) in out:
+                raise ConfigError(".".join(parts[:n]), f"is both a value and the section of {name}")
     return out
 
 
-def _deep_merge(into: dict[str, Any], new: Mapping[str, Any]) -> None:
-    for key, value in new.items():
-        if isinstance(value, Mapping) and isinstance(into.get(key), dict):
-            _deep_merge(into[key], value)
-        else:
-            into[key] = value
+def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Every section of a ROS params-format YAML file: its name as written -> parameters by dotted name.
+
+    A section is ``NAME: {ros__parameters: {...}}`` (an empty ``ros__parameters`` has no parameters).
+    Each problem is one line naming the file (and ``:line:column`` for YAML errors).
+
+    Raises:
+        ConfigError: the file cannot be read, is not UTF-8 text, not YAML (or repeats a key), empty,
+            not a mapping of sections, or a section is not ``{ros__parameters: mapping}``.
+    """
+    path = Path(path)
+    allowed = "allowed a ROS params YAML file"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("<file>", "no such file", path) from None
+    except IsADirectoryError:
+        raise ConfigError("", f"is a directory; {allowed}", path) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("", f"not a text file (byte {exc.object[exc.start]:#04x} at offset {exc.start} is "
+                          f"not UTF-8); {allowed}", path) from None
+    except OSError as exc:
+        raise ConfigError("", f"{exc.strerror.lower() if exc.strerror else exc}", path) from None
+    try:
+        doc = yaml.load(text, Loader=ParamsLoader)  # a SafeLoader
+    except yaml.reader.ReaderError as exc:  # a control character: the other loader errors are marked
+        raise ConfigError("", f"not a text file (character {exc.character:#04x} at offset {exc.position}); "
+                          f"{allowed}", path) from None
+    except yaml.YAMLError as exc:
+        mark, problem = yaml_problem(exc)
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
+        raise ConfigError("", f"YAML syntax error: {problem}", f"{path}{where}") from None
+    if doc is None:
+        raise ConfigError("", "empty file: no parameters at all; allowed a mapping of node names to "
+                          "{ros__parameters: ...}", path)
+    if not isinstance(doc, Mapping):
+        raise ConfigError("<file>", "expected a mapping of node names to {ros__parameters: ...}", path)
+    sections: dict[str, dict[str, Any]] = {}
+    for name, body in doc.items():
+        if not isinstance(body, Mapping) or "ros__parameters" not in body:
+            raise ConfigError(str(name), "expected a 'ros__parameters' mapping", path)
+        extra = sorted(str(k) for k in body if k != "ros__parameters")
+        if extra:
+            raise ConfigError(str(name), f"unexpected {', '.join(extra)} beside ros__parameters (nested "
+                              "namespaces are not supported: name the node /NAMESPACE/NODE)", path)
+        tree = body["ros__parameters"]
+        if tree is not None and not isinstance(tree, Mapping):
+            raise ConfigError(str(name), "expected a 'ros__parameters' mapping", path)
+        try:
+            sections[str(name)] = flatten(tree or {})
+        except ConfigError as exc:
+            raise ConfigError(exc.key, exc.problem, f"{path}: {name}") from None
+    return sections
+
+
+def read_ros_params(path: str | Path, node: str | None = None) -> dict[str, Any]:
+    """Read a ROS params-format YAML file and return the parameters for ``node``, nested by their dots.
+
+    The ``/**`` section applies to every node; the section named ``node`` (with or without
+    a leading slash) is merged over it. With ``node=None`` only ``/**`` is returned.
+
+    Raises:
+        ConfigError: as :func:`read_params_file`.
+    """
+    sections = read_params_file(path)
+    bare = node.lstrip("/") if node else ""
+    merged: dict[str, Any] = {}
+    for name in [WILDCARD] + ([bare, "/" + bare] if bare else []):
+        merged.update(sections.get(name, {}))
+    return unflatten(merged)
 
 
 def load(cls: type[T], path: str | Path, node: str | None = None) -> T:

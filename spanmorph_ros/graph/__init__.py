@@ -1,6 +1,8 @@
 """The rig's node graph: one description, and the two ways to run it.
 
 - :mod:`.description`: the nodes and the arguments that shape them, as data (:func:`build_graph`).
+- :mod:`.parameters`: every node's parameters in one table, and the checks that no setting of a
+  params file, ``set`` or ``-p`` is silently ignored (:func:`build_graph` runs them).
 - :mod:`.supervisor`: the process supervisor behind ``spanmorph bringup``.
 - :mod:`.launch_adapter`: the description as ``launch``/``launch_ros`` keyword arguments, for
   ``launch/rig.launch.py``.

@@ -14,18 +14,24 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
-import yaml
+from spanmorph_ros.backends.base import BACKENDS as BACKEND_MODULES
+from spanmorph_ros.core.config import ConfigError, Spec, check_value, parse_value
+from spanmorph_ros.graph.parameters import NODE_PARAMETERS, check_files, check_set
 
 PACKAGE = "spanmorph_ros"
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DEFAULT_DISCOVERY = "LOCALHOST"
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
 """The values rmw accepts for :data:`DISCOVERY_ENV`."""
-BACKENDS = ("sim", "serial")
+BACKENDS = tuple(BACKEND_MODULES)
+RECORDER = "recorder"
+"""Module and node name of the recorder, which runs only with ``record``."""
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 DEFAULT_CONFIG = "rig_6bar_20_10.yaml"
+DEFAULT_RATE = 1.0
+"""The simulation's real-time factor without ``rate`` (real time)."""
 BAG_DIR = Path("bags")
 """Where a recording goes without ``bag`` (a UTC-timestamped folder in it, relative to the cwd)."""
 
@@ -139,7 +145,7 @@ def arguments() -> tuple[Argument, ...]:
                  kind="path", metavar="DIR"),
         Argument("sim_time", "the valve driver publishes /clock and every node uses sim time", "false",
                  "flag"),
-        Argument("rate", "real-time factor of the simulation on sim time [1]", "1.0", "number",
+        Argument("rate", "real-time factor of the simulation on sim time [1]", str(DEFAULT_RATE), "number",
                  metavar="R"),
         Argument("set", "per-node parameter NODE:PARAM:=VALUE, read after every params file, e.g. "
                  "span_command:profile.kind:=sine", kind="list", metavar="NODE:PARAM:=VALUE"),
@@ -166,23 +172,32 @@ def rig_graph(backend: str = "sim", serial_port: str | None = None) -> list[Node
 
 
 def parameter_values(params: Mapping[str, str]) -> dict[str, Any]:
-    """``name: "value"`` strings (as on a ``-p`` command line) -> typed values (YAML; ``""`` stays)."""
-    return {key: yaml.safe_load(value) if value.strip() else value for key, value in params.items()}
+    """``name: "value"`` strings (as on a ``-p`` command line) -> values, typed as rcl does (``""`` stays)."""
+    return {key: parse_value(value) if value.strip() else value for key, value in params.items()}
 
 
-def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, str]]:
-    """``["node:param:=value", ...]`` -> ``{node: {param: value}}``.
+class Override(NamedTuple):
+    """One ``set`` item, ``NODE:PARAM:=VALUE``, as given and split."""
+
+    item: str
+    node: str
+    param: str
+    value: str
+
+
+def parse_overrides(items: Sequence[str]) -> list[Override]:
+    """``["node:param:=value", ...]`` -> one :class:`Override` each, in order.
 
     Raises:
         GraphError: an item is not ``NODE:PARAM:=VALUE``.
     """
-    out: dict[str, dict[str, str]] = {}
+    out = []
     for item in items:
         node, sep, rest = item.partition(":")
         param, sep2, value = rest.partition(":=")
         if not (sep and sep2 and node and param):
             raise GraphError(f"set {item!r}: expected NODE:PARAM:=VALUE")
-        out.setdefault(node, {})[param] = value
+        out.append(Override(item, node, param, value))
     return out
 
 
@@ -198,6 +213,8 @@ class Graph:
     discovery_range: str
     bag: Path | None
     """The recorder's bag folder, when recording."""
+    notes: tuple[str, ...] = ()
+    """One line each: what the params files set that this graph does not use (to print)."""
 
 
 def parse_launch(values: Mapping[str, str]) -> dict[str, object]:
@@ -205,20 +222,38 @@ def parse_launch(values: Mapping[str, str]) -> dict[str, object]:
     return {a.name: a.parse(values.get(a.name, a.default)) for a in arguments()}
 
 
+def _rate_spec() -> Spec:
+    """``rate`` becomes the valve driver's ``sim.real_time_factor``: its range is the rate's."""
+    return NODE_PARAMETERS["valve_driver"].params("sim")["sim.real_time_factor"].spec
+
+
 def build_graph(values: Mapping[str, object]) -> Graph:
     """The graph for typed argument values by name (as :meth:`Argument.parse` types them; missing: default).
 
+    Every setting is checked before anything starts (:mod:`~spanmorph_ros.graph.parameters`): each
+    key of each params file against the nodes its section reaches, each ``set`` against its node.
+
     Raises:
-        GraphError: a value outside its choices, a params file that does not exist, a malformed or
-            unknown-node ``set``, an existing bag folder.
+        GraphError: a value outside its choices or range, an argument that this graph would not use
+            (``port`` without backend serial, ``bag`` without record, ``rate`` without sim_time), a
+            params file that does not exist or is not valid (unknown node or key, wrong type, YAML
+            error, no parameters), a malformed, unknown or mistyped ``set``, an existing bag folder.
     """
     v = {**parse_launch({}), **values}
     for a in arguments():
         if a.choices is not None and v[a.name] not in a.choices:
             raise GraphError(f"{a.name}: {v[a.name]!r} is not one of {', '.join(a.choices)}")
+    if v["port"] and v["backend"] != "serial":
+        raise GraphError(f"port: {v['port']} applies only with backend serial")
+    if v["bag"] and not v["record"]:
+        raise GraphError(f"bag: {v['bag']} applies only with record")
+    if v["rate"] != DEFAULT_RATE and not v["sim_time"]:
+        raise GraphError(f"rate: {v['rate']:g} applies only with sim_time")
+    if any(not str(p).strip() for p in v["params"]):
+        raise GraphError("params: an empty path is not allowed; give a params file")
     files = tuple(Path(p).resolve() for p in [v["config"] or default_config(), *v["params"]])
     for path in files:
-        if not path.is_file():
+        if not path.exists():
             raise GraphError(f"params file {path} does not exist")
     nodes = rig_graph(v["backend"], v["port"] or None)
     bag = None
@@ -226,11 +261,16 @@ def build_graph(values: Mapping[str, object]) -> Graph:
         bag = Path(v["bag"] or BAG_DIR / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ"))
         if bag.exists():
             raise GraphError(f"bag folder {bag} already exists")
-        nodes.append(NodeSpec("recorder", "recorder", {"output": str(bag), "all_topics": "true"}))
+        nodes.append(NodeSpec(RECORDER, RECORDER, {"output": str(bag), "all_topics": "true"}))
+    optional = {} if v["record"] else {RECORDER: "it runs only with record"}
     overrides = parse_overrides(v["set"])
-    unknown = set(overrides) - {n.name for n in nodes}
-    if unknown:
-        raise GraphError(f"set names unknown node(s) {', '.join(sorted(unknown))}")
+    try:
+        check_value(float, v["rate"], _rate_spec(), "rate")
+        for o in overrides:
+            check_set(o.item, o.node, o.param, o.value, nodes, optional)
+        notes = check_files(files, nodes, [*nodes, *(NodeSpec(name, name) for name in optional)])
+    except ConfigError as exc:
+        raise GraphError(str(exc)) from None
     out = []
     for node in nodes:
         params = dict(node.params)
@@ -238,6 +278,7 @@ def build_graph(values: Mapping[str, object]) -> Graph:
             params["use_sim_time"] = "true"
             if node.module == "valve_driver":
                 params.update({"sim.publish_clock": "true", "sim.real_time_factor": str(float(v["rate"]))})
-        params.update(overrides.get(node.name, {}))
+        params.update({o.param: o.value for o in overrides if o.node == node.name})
         out.append(replace(node, params=params))
-    return Graph(tuple(out), files, str(v["discovery_range"]), bag)
+    return Graph(tuple(out), files, str(v["discovery_range"]), bag, tuple(notes))
+

@@ -9,6 +9,7 @@ code of 1. A ``Shutdown`` action would stop the graph too, but ``ros2 launch`` w
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from typing import Any, Protocol
 
@@ -54,10 +55,14 @@ def launch_nodes(values: Mapping[str, str]) -> list[dict[str, Any]]:
     the rig YAML's per-node sections whatever the order). Launch labels each process by its node
     name; every node stops the launch when it exits.
 
+    The graph's notes (settings of the params files it does not use) go to stderr.
+
     Raises:
         GraphError: as :func:`~spanmorph_ros.graph.description.build_graph`.
     """
     graph = build_graph(parse_launch(values))
+    for note in graph.notes:
+        print(f"[rig.launch.py] note: {note}", file=sys.stderr)
     files = [str(p) for p in graph.params_files]
     return [{"package": PACKAGE, "executable": node.module, "name": node.name, "namespace": "/",
              "exec_name": node.name,

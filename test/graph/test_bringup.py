@@ -97,13 +97,31 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
 
 
 def test_a_node_that_fails_to_start_fails_the_bringup_and_stops_the_rest():
+    # Each value is in its range (bringup checks that before starting anything); together they break
+    # the PID's own cross-field check, which only the node makes.
     out = subprocess.run([sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--sim",
-                          "--set", "joint_pid_shoulder:pid.kp:=-1", "--duration", "60"],
+                          "--set", "joint_pid_shoulder:pid.u_min:=8", "--duration", "60"],
                          capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=30)
     assert out.returncode == 1, out.stdout + out.stderr
-    assert re.search(r"pid\.kp.* out of range", out.stderr), out.stderr  # the node's one-line reason
+    assert re.search(r"pid\.u_min: must be below u_max", out.stderr), out.stderr  # the node's one-line reason
     # It may exit before or after the others are seen up: either way it is named once, with its code.
     named = r"(?:failed: /joint_pid_shoulder exited|exited: /joint_pid_shoulder) with code 2"
     exits = re.findall(named, out.stdout)
     assert len(exits) == 1, out.stdout
     assert "stopping the graph" in out.stdout + out.stderr
+
+
+@pytest.mark.parametrize(("text", "line"), [
+    ("/**:\n  ros__parameters:\n    geometry: {a1: 0.24\n  x: [\n",
+     "{path}:4:4: YAML syntax error: expected ',' or '}', but got ':'"),
+    ("joint_pid_shoulder:\n  ros__parameters:\n    pid: {kpp: 12.0}\n",
+     "{path}: joint_pid_shoulder: pid.kpp: not a parameter of node joint_pid_shoulder; closest: pid.kp"),
+], ids=["yaml-syntax", "key-typo"])
+def test_a_bad_params_file_is_one_line_from_bringup_and_no_node_starts(tmp_path, text, line):
+    """Once seven node tracebacks (a YAML error) or a rig silently on defaults (a typo)."""
+    path = tmp_path / "gains.yaml"
+    path.write_text(text)
+    out = subprocess.run([sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--sim", "--params",
+                          str(path)], capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=30)
+    assert (out.returncode, out.stdout) == (2, "")
+    assert out.stderr == "spanmorph bringup: error: " + line.replace("{path}", str(path)) + "\n"

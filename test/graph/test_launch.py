@@ -128,14 +128,30 @@ def test_ctrl_c_stops_the_launched_graph_with_exit_0(launch, ros):
     assert len(re.findall(r"process has finished cleanly", run.output())) == len(RIG), run.output()
 
 
+@pytest.mark.parametrize(("argument", "line"), [
+    ("set:=joint_pid_shoulder:pid.kpp:=3",
+     "set joint_pid_shoulder:pid.kpp:=3: pid.kpp is not a parameter of joint_pid_shoulder; closest: pid.kp"),
+    ("set:=joint_pid_shoulder:pid.kp:=abc",
+     "set joint_pid_shoulder:pid.kp:=abc: pid.kp: expected a number, got 'abc'"),
+    ("set:=joint_pid_shoulder:pid.kp:=-1",
+     "set joint_pid_shoulder:pid.kp:=-1: pid.kp: -1.0 is out of range; allowed [0, 1000] V/rad"),
+    ("rate:=2", "rate: 2 applies only with sim_time"),
+])
+def test_a_setting_no_node_would_take_is_refused_before_any_node_starts(launch, argument, line):
+    run = launch(argument)
+    assert run.wait(60.0) != 0, run.output()
+    assert line in run.output(), run.output()
+    assert "process started" not in run.output()
+
+
 def test_a_node_that_exits_ends_the_whole_launch_with_a_non_zero_status(launch):
-    run = launch("set:=joint_pid_shoulder:pid.kp:=-1")
+    run = launch("set:=joint_pid_shoulder:pid.u_min:=8")  # in range, but above u_max: the node refuses it
     try:
         code = run.wait(60.0)
     except subprocess.TimeoutExpired:
         pytest.fail("the launch still runs 60 s after starting a node that exits:\n" + run.output())
     assert code == 1, run.output()
-    assert re.search(r"pid\.kp.*out of range", run.output()), run.output()
+    assert re.search(r"pid\.u_min: must be below u_max", run.output()), run.output()
     exited = r"joint_pid_shoulder-\d+ exited with code 2: stopping the graph"
     assert re.search(exited, run.output()), run.output()
     assert len(re.findall(r"sending signal 'SIGINT'", run.output())) == len(RIG) - 1, run.output()  # the rest

@@ -13,9 +13,13 @@ from spanmorph_ros.core.config import (
     ConfigError,
     Spec,
     build,
+    check_value,
+    flatten,
     iter_specs,
     load,
     param,
+    parse_value,
+    read_params_file,
     read_ros_params,
     section,
     to_flat,
@@ -212,11 +216,13 @@ def test_missing_file(tmp_path):
 
 
 @pytest.mark.parametrize(("text", "key", "words"), [
-    ("a: [1, 2\n", "<file>", "not valid YAML"),
     ("- 1\n- 2\n", "<file>", "expected a mapping of node names"),
     ("n:\n  count: 1\n", "n", "expected a 'ros__parameters' mapping"),
     ("n: 3\n", "n", "expected a 'ros__parameters' mapping"),
     ("n:\n  ros__parameters: [1, 2]\n", "n", "expected a 'ros__parameters' mapping"),
+    ("n:\n  ros__parameters: {}\n  params: {a: 1}\n", "n", "unexpected params beside ros__parameters"),
+    ("n:\n  ros__parameters:\n    a: 1\n    a.b: 2\n", "a", "is both a value and the section of a.b"),
+    ("n:\n  ros__parameters:\n    a.b: 1\n    a: {b: 2}\n", "a.b", "given twice"),
 ])
 def test_malformed_files(tmp_path, text, key, words):
     path = write(tmp_path, text)
@@ -224,7 +230,92 @@ def test_malformed_files(tmp_path, text, key, words):
         read_ros_params(path, "n")
     assert exc.value.key == key
     assert words in exc.value.problem
-    assert exc.value.source == str(path)
+    assert exc.value.source in (str(path), f"{path}: n")  # the section, if the problem is inside it
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("a: [1, 2\n", "{path}:2:1: YAML syntax error: expected ',' or ']', but got '<stream end>'"),
+    ("n:\n  ros__parameters:\n    kp: 1\n    kp: 2\n", "{path}:4:5: YAML syntax error: repeated key 'kp'"),
+    ("n:\n  ros__parameters: {a: 1}\nn:\n  ros__parameters: {b: 1}\n",
+     "{path}:3:1: YAML syntax error: repeated key 'n'"),
+    ("", "{path}: empty file: no parameters at all; allowed a mapping of node names to "
+         "{{ros__parameters: ...}}"),
+    ("# only a comment\n", "{path}: empty file: no parameters at all; allowed a mapping of node names to "
+                           "{{ros__parameters: ...}}"),
+    ("a\0b: 1\n", "{path}: not a text file (character 0x00 at offset 1); allowed a ROS params YAML file"),
+    (b"\xca\xfe", "{path}: not a text file (byte 0xca at offset 0 is not UTF-8); allowed a ROS params "
+                  "YAML file"),
+], ids=["syntax", "repeated-key", "repeated-section", "empty", "comments-only", "nul", "binary"])
+def test_an_unreadable_params_file_is_one_line_naming_the_file_and_line(tmp_path, content, message):
+    path = tmp_path / "rig.yaml"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(ConfigError) as exc:
+        read_params_file(path)
+    assert str(exc.value) == message.format(path=path)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_folder_is_not_a_params_file(tmp_path):
+    with pytest.raises(ConfigError, match=f"^{tmp_path}: is a directory; allowed a ROS params YAML file$"):
+        read_params_file(tmp_path)
+
+
+def test_read_params_file_gives_every_section_flat_by_dotted_name(tmp_path):
+    path = write(tmp_path, "/**:\n  ros__parameters:\n    pid: {kp: 2, lim: [1, 2]}\n    pid.ki: 1e-1\n"
+                           "n:\n  ros__parameters:\n"
+                           "base: &b\n  ros__parameters: {x: 1}\nm:\n  <<: *b\n")
+    assert read_params_file(path) == {"/**": {"pid.kp": 2, "pid.lim": [1, 2], "pid.ki": 0.1}, "n": {},
+                                      "base": {"x": 1}, "m": {"x": 1}}
+
+
+@pytest.mark.parametrize(("text", "value"), [
+    ("2", 2), ("2.5", 2.5), ("1e5", 1e5), ("1E-3", 1e-3), ("-2e+2", -200.0), (".5e1", 5.0), ("010", 8),
+    ("inf", math.inf), ("-Infinity", -math.inf), (".inf", math.inf), ("true", True), ("yes", True),
+    ("abc", "abc"), ("'1e5'", "1e5"), ('"abc"', "abc"), ("information", "information"),
+    ("[1, 2.5]", [1, 2.5]), ("''", ""), ("~", None),
+])
+def test_parse_value_types_as_rcl_does(text, value):
+    assert parse_value(text) == value and type(parse_value(text)) is type(value)
+
+
+def test_parse_value_nan_is_a_float():
+    assert math.isnan(parse_value("nan")) and math.isnan(parse_value("NaN"))
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ("[1,2", "not a YAML value (expected ',' or ']', but got '<stream end>', at character 5)"),
+    ("{a: 1", "not a YAML value (expected ',' or '}', but got '<stream end>', at character 6)"),
+    ("a: b: c", "not a YAML value (mapping values are not allowed here, at character 5)"),
+], ids=["list-unclosed", "mapping-unclosed", "nested-mapping"])
+def test_parse_value_refuses_what_is_not_yaml_in_one_line(text, problem):
+    with pytest.raises(ConfigError) as exc:
+        parse_value(text)
+    assert str(exc.value) == problem
+
+
+def test_flatten_is_unflatten_s_inverse():
+    tree = {"a": {"b": {"c": 1}, "d": 2}, "e": 3}
+    assert flatten(tree) == {"a.b.c": 1, "a.d": 2, "e": 3} and unflatten(flatten(tree)) == tree
+    assert flatten({"a.b": 1, "a": {"c": 2}}) == {"a.b": 1, "a.c": 2}
+
+
+@pytest.mark.parametrize("flat", [{"a": 1, "a.b": 2}, {"a.b": 2, "a": 1}])
+def test_unflatten_refuses_a_name_that_is_a_value_and_a_section(flat):
+    with pytest.raises(ConfigError, match="also given a value"):
+        unflatten(flat)
+
+
+def test_check_value_is_build_s_check_of_one_field():
+    spec = Spec("a gain", "V/rad", 0.0, 10.0)
+    assert check_value(float, 2, spec, "kp") == 2.0
+    with pytest.raises(ConfigError, match="^kp: 11.0 is out of range; allowed \\[0, 10\\] V/rad$"):
+        check_value(float, 11, spec, "kp")
+    with pytest.raises(ConfigError, match="^f.yaml: kp: expected a number, got 'x'$"):
+        check_value(float, "x", spec, "kp", "f.yaml")
+
+
+def test_an_error_without_a_key_names_the_source_and_the_problem():
+    assert str(ConfigError("", "no parameters", "f.yaml")) == "f.yaml: no parameters"
 
 
 def test_load_reports_the_file_in_errors(tmp_path):
