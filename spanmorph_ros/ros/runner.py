@@ -46,6 +46,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import get_default_context
 
 from spanmorph_ros.core.config import ConfigError
+from spanmorph_ros.graph.parameters import check_overrides
 from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
@@ -127,6 +128,7 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     code = 0
     try:
         node = make_node()
+        check_overrides(node)  # a key in its params files that no node declares is an error, not ignored
         executor.add_node(node)
         while not stop.set and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_SLICE)
