@@ -95,7 +95,9 @@ class ClockParams:
     publish_clock: bool = param(False, "publish /clock and step the simulation in sim time; run every node "
                                 "with use_sim_time (read-only)")
     real_time_factor: float = param(1.0, "simulated seconds per wall second with publish_clock (the "
-                                    "achieved factor is in the sampling diagnostic)", lo=0.01, hi=100.0)
+                                    "achieved factor is in the sampling diagnostic); at least 0.25: "
+                                    "slower, a sample period of wall time nears the safety timeouts, "
+                                    "which run on the steady clock", lo=0.25, hi=100.0)
 
 
 class ValveDriver(Node):

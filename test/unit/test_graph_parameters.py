@@ -274,11 +274,12 @@ CASES = [
     ("file-empty-path", "--params ''", "params: an empty path is not allowed; give a params file"),
     # options this graph would not use, or out of range
     ("rate-without-sim-time", "--rate 2", "rate: 2 applies only with sim_time"),
-    ("rate-zero", "--sim-time --rate 0", "rate: 0.0 is out of range; allowed [0.01, 100]"),
-    ("rate-negative", "--sim-time --rate -1", "rate: -1.0 is out of range; allowed [0.01, 100]"),
-    ("rate-huge", "--sim-time --rate 1000", "rate: 1000.0 is out of range; allowed [0.01, 100]"),
-    ("rate-nan", "--sim-time --rate nan", "rate: NaN is not allowed; allowed [0.01, 100]"),
-    ("rate-inf", "--sim-time --rate inf", "rate: inf is out of range; allowed [0.01, 100]"),
+    ("rate-zero", "--sim-time --rate 0", "rate: 0.0 is out of range; allowed [0.25, 100]"),
+    ("rate-negative", "--sim-time --rate -1", "rate: -1.0 is out of range; allowed [0.25, 100]"),
+    ("rate-huge", "--sim-time --rate 1000", "rate: 1000.0 is out of range; allowed [0.25, 100]"),
+    ("rate-nan", "--sim-time --rate nan", "rate: NaN is not allowed; allowed [0.25, 100]"),
+    ("rate-inf", "--sim-time --rate inf", "rate: inf is out of range; allowed [0.25, 100]"),
+    ("rate-too-slow", "--sim-time --rate 0.1", "rate: 0.1 is out of range; allowed [0.25, 100]"),
     ("port-without-serial", "--port /dev/ttyUSB0", "port: /dev/ttyUSB0 applies only with backend serial"),
     ("bag-without-record", "--bag {tmp}/new_bag", "bag: {tmp}/new_bag applies only with record"),
     ("bag-exists", "--record --bag {bag}", "bag folder {bag} already exists"),
@@ -419,7 +420,7 @@ def test_the_launch_file_refuses_the_same_settings_with_the_same_line(argv, expe
     "--serial /dev/ttyUSB7 --set valve_driver:serial.baudrate:=230400",
     "--record --set recorder:compression:=lz4 --set recorder:all_topics:=false "
     "--set recorder:topics:=/rig/raw",
-    "--sim-time --rate 2.5", "--sim-time --rate 100", "--sim-time --rate 0.01", "--rate 1",
+    "--sim-time --rate 2.5", "--sim-time --rate 100", "--sim-time --rate 0.25", "--rate 1",
     "--serial /dev/ttyUSB7", "--duration 0.1",
 ])
 def test_good_settings_pass(argv, tmp_path, monkeypatch):
