@@ -2,21 +2,22 @@
 
 PATH is a rosbag2 folder (metadata.yaml + .mcap files) or a single .mcap file. ``recover`` also
 takes a folder without metadata.yaml (a killed recording) and writes ``PATH.recovered`` (or
-``-o``); the input is never modified. Exit codes: 0 done; 1 ``verify`` found problems;
-2 bad input (missing path, not a bag, damaged file, unknown topic).
+``-o``); the input is never modified. ``play`` refuses control topics while a rig driver runs
+(``--allow-commands`` overrides) and publishes /diagnostics as /replay/diagnostics
+(:mod:`spanmorph_ros.recording.guard`). Exit codes: 0 done; 1 ``verify`` found problems, or
+``recover`` could not write its output (a full disk); 2 bad input (empty or missing path, not a
+bag, damaged file, unknown topic, an option out of range, a refused replay).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-from pathlib import Path
 from typing import Any
 
-from spanmorph_ros.cli import UsageError
+from spanmorph_ros.cli import UsageError, pathname
 from spanmorph_ros.core.config import ConfigError, build
-from spanmorph_ros.recording.errors import BagError
+from spanmorph_ros.recording.errors import BagError, BagWriteError
 from spanmorph_ros.recording.options import PlayOptions
 from spanmorph_ros.recording.reader import RATE_RULE, Bag, format_info, info
 from spanmorph_ros.recording.recover import recover
@@ -33,21 +34,21 @@ def register(subparsers: Any) -> None:
                            description="Files, size, ROS distribution, duration, start and end (UTC), "
                                        "messages, and per topic its type, message count and rate. "
                                        f"{RATE_RULE}.")
-    p.add_argument("path", type=Path, metavar="PATH")
+    p.add_argument("path", type=pathname, metavar="PATH")
     p.set_defaults(func=_info)
 
     p = actions.add_parser("verify", help="check CRCs, summary, indexes, metadata.yaml counts and loss")
-    p.add_argument("path", type=Path, metavar="PATH")
+    p.add_argument("path", type=pathname, metavar="PATH")
     p.set_defaults(func=_verify)
 
     p = actions.add_parser("recover", help="rewrite the intact chunks of a killed recording into a new bag")
-    p.add_argument("path", type=Path, metavar="PATH")
-    p.add_argument("-o", "--output", type=Path, metavar="OUT",
+    p.add_argument("path", type=pathname, metavar="PATH")
+    p.add_argument("-o", "--output", type=pathname, metavar="OUT",
                    help="output bag folder (default: PATH.recovered)")
     p.set_defaults(func=_recover)
 
     p = actions.add_parser("play", help="publish the recorded messages with the recorded timing")
-    p.add_argument("path", type=Path, metavar="PATH")
+    p.add_argument("path", type=pathname, metavar="PATH")
     p.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor (default: %(default)s)")
     p.add_argument("-l", "--loop", action="store_true", help="start again after the last message")
     p.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="play only these topics")
@@ -59,6 +60,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds until every played topic has a subscriber")
     p.add_argument("--qos-depth", type=int, default=100, metavar="N", help="publisher queue depth")
+    p.add_argument("--allow-commands", action="store_true",
+                   help="publish control topics (/span/*, /wing/target, /joints/*, /rig/raw, /valve/*) "
+                        "even while a rig driver (valve_driver) is running")
     p.set_defaults(func=_play)
 
 
@@ -92,6 +96,9 @@ def _verify(args: argparse.Namespace) -> int:
 def _recover(args: argparse.Namespace) -> int:
     try:
         report = recover(args.path, args.output)
+    except BagWriteError as exc:
+        print(f"spanmorph bag: error: {exc}", file=sys.stderr)
+        return 1
     except BagError as exc:
         raise UsageError(str(exc)) from None
     print("\n".join(report.lines()))
@@ -103,7 +110,8 @@ def _play(args: argparse.Namespace) -> int:
         options = build(PlayOptions, {
             "rate": args.rate, "loop": args.loop, "topics": args.topics, "start_offset": args.start_offset,
             "remap": args.remap, "clock_hz": args.clock, "delay": args.delay,
-            "wait_subscribers": args.wait_subscribers, "qos_depth": args.qos_depth})
+            "wait_subscribers": args.wait_subscribers, "qos_depth": args.qos_depth,
+            "allow_commands": args.allow_commands})
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     try:
@@ -122,10 +130,9 @@ def _play_bag(bag: Bag, options: PlayOptions) -> int:
 
     from spanmorph_ros.recording.player import Player
     from spanmorph_ros.recording.terminal import Keys
-    from spanmorph_ros.ros.runner import DISCOVERY_ENV
+    from spanmorph_ros.ros import dds
 
-    os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
-    rclpy.init(args=[sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)
+    dds.init(args=[sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)  # loopback, as every node
     node = Node("spanmorph_player")
     try:
         player = Player(node, bag, options)

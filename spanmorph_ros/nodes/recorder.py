@@ -14,33 +14,44 @@ executor's per-message cost.
 Shutdown: SIGINT/SIGTERM only set the runner's stop flag, so they never interrupt a write; the
 messages received before the stop and still queued are written (taken straight from the
 subscriptions, as the executor takes them); the bag is closed and the per-topic counts are logged.
+
+Write errors (a full disk, an I/O error): the writer closes the bag with what the storage holds
+(:mod:`spanmorph_ros.recording.writer`); the node drops its subscriptions and timers, sets its
+``/diagnostics`` status ``recorder: bag`` to ERROR (the error and the bag), logs one line and,
+with ``on_write_error`` ``keep_running`` (default), stays up without recording, so a graph that
+stops when a node exits (``spanmorph bringup --record``) keeps the rig running; its exit code is
+then 1 when it is stopped. With ``exit`` it stops at once with exit code 1.
 Parameters are those of :class:`~spanmorph_ros.recording.options.RecordOptions`, read at start.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from rclpy.node import Node
 
 from spanmorph_ros.core.config import ConfigError
-from spanmorph_ros.recording.errors import BagExistsError, UnknownTypeError
+from spanmorph_ros.recording.errors import BagError, BagWriteError, UnknownTypeError
 from spanmorph_ros.recording.options import RecordOptions
 from spanmorph_ros.recording.qos import subscription_qos
 from spanmorph_ros.recording.ros import from_rclpy, message_class, to_rclpy
 from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.writer import BagWriter, Topic
+from spanmorph_ros.ros.diagnostics import ERROR, OK, Health
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
 
 BATCH = 64
 """A message callback also takes up to this many more queued messages of its topic: the
 executor's per-callback cost is several times the cost of writing one message."""
+STATUS = "bag"
+"""The recorder's diagnostic status (``recorder: bag``)."""
 
 
 def default_output(now: dt.datetime | None = None) -> Path:
@@ -49,26 +60,40 @@ def default_output(now: dt.datetime | None = None) -> Path:
 
 
 class Recorder(Node):
-    """The ``recorder`` node; ``defaults`` replaces the parameter defaults (``spanmorph record``)."""
+    """The ``recorder`` node; ``defaults`` replaces the parameter defaults (``spanmorph record``).
+
+    ``exit_code`` is 1 once a write error stopped the recording, else 0.
+    """
 
     def __init__(self, defaults: RecordOptions | None = None) -> None:
         super().__init__("recorder")
-        self.options = bind(self, RecordOptions, defaults=defaults).value
-        opts = self.options
+        opts = bind(self, RecordOptions, defaults=defaults).value
+        named = " ".join(self.resolve_topic_name(t) for t in opts.topic_list())  # relative -> absolute
+        self.options = opts = dataclasses.replace(opts, topics=named)
         self.path = Path(opts.output) if opts.output else default_output()
+        self.exit_code = 0
         try:
             self.writer = BagWriter(self.path, compression=opts.compression, chunk_size=opts.chunk_size,
                                     max_file_size=opts.max_bag_size,
                                     max_file_duration=round(opts.max_bag_duration * 1e9),
-                                    custom_data={"recorder": "spanmorph_ros"})
-        except (BagExistsError, OSError) as exc:
+                                    custom_data={"recorder": "spanmorph_ros"}, reserve=opts.write_reserve)
+        except BagError as exc:
             raise ConfigError("output", str(exc)) from None
+        self.health = Health(self, hardware_id=str(self.path))
         self._subs: dict[str, tuple[int, Any]] = {}
         self._skipped: set[str] = set()
-        self._timers = [self.create_timer(opts.discovery_period, self._discover),
-                        self.create_timer(opts.flush_period, self.writer.flush)]
+        self._own_timers = [  # not _timers: rclpy's Node keeps its own list under that name
+            self.create_timer(opts.discovery_period, lambda: self._guarded(self._discover)),
+            self.create_timer(opts.flush_period, lambda: self._guarded(self._flush))]
         self.get_logger().info(f"recording to {self.path}")
-        self._discover()
+        self._guarded(self._discover)
+
+    def _status(self) -> dict[str, object]:
+        return {"bag": self.path, "messages": sum(self.writer.counts), "topics": len(self.writer.topics)}
+
+    def _flush(self) -> None:
+        self.writer.flush()
+        self.health.set(STATUS, OK, f"recording to {self.path}", self._status())
 
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
@@ -115,7 +140,32 @@ class Recorder(Node):
         self._take(topic_id, sub, BATCH)
 
     def _callback(self, name: str) -> Callable[[bytes, dict[str, Any]], None]:
-        return lambda raw, info: self._record(name, raw, info)
+        return lambda raw, info: self._guarded(lambda: self._record(name, raw, info))
+
+    def _guarded(self, action: Callable[[], None]) -> None:
+        """Run ``action``; a write error stops the recording (:meth:`_stop_recording`)."""
+        try:
+            action()
+        except BagWriteError as exc:
+            self._stop_recording(exc)
+
+    def _stop_recording(self, exc: BagWriteError) -> None:
+        """After a write error (the writer closed the bag): no more subscriptions or timers, ERROR
+        status, one log line; exit now with ``on_write_error`` ``exit``."""
+        for _, sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        for timer in self._own_timers:
+            self.destroy_timer(timer)
+        self._own_timers.clear()
+        self.exit_code = 1
+        exiting = self.options.on_write_error == "exit"
+        self.health.set(STATUS, ERROR, f"not recording: {exc}", {**self._status(), "error": exc.reason})
+        then = "exiting (on_write_error: exit)" if exiting else \
+            "recording stopped, the node keeps running (on_write_error: keep_running)"
+        self.get_logger().error(f"{exc}; {then}")
+        if exiting:
+            self.context.try_shutdown()
 
     def _drain(self, cutoff: int) -> None:
         """Write the queued messages received up to ``cutoff`` [ns since the epoch]."""
@@ -125,19 +175,33 @@ class Recorder(Node):
 
     def shutdown(self) -> None:
         """Drain, close the bag and log what was written per topic."""
-        for timer in self._timers:
+        for timer in self._own_timers:
             timer.cancel()
-        self._drain(time.time_ns())
-        self.writer.close()
+        self._guarded(lambda: self._drain(time.time_ns()))
+        self._guarded(self.writer.close)
         counts = self.writer.counts_by_topic()
-        lines = [f"wrote {sum(counts.values())} messages on {len(counts)} topics to {self.path}"]
+        lines = [f"wrote {sum(counts.values())} messages on {len(counts)} topics to {self.path}"
+                 + (f" (stopped by a write error: {self.writer.error.reason})" if self.writer.error else "")]
         lines += [f"  {topic}: {n}" for topic, n in sorted(counts.items())]
         self.get_logger().info("\n".join(lines))
 
 
+def run_recorder(defaults: RecordOptions | None = None, args: Sequence[str] | None = None) -> int:
+    """Run a :class:`Recorder` with the node runner; the exit code is the runner's, or 1 after a
+    write error."""
+    made: list[Recorder] = []
+
+    def make() -> Recorder:
+        made.append(Recorder(defaults))
+        return made[0]
+
+    code = run(make, args)
+    return code or (made[0].exit_code if made else 0)
+
+
 def main() -> None:
     """Console script ``recorder``."""
-    sys.exit(run(Recorder))
+    sys.exit(run_recorder())
 
 
 if __name__ == "__main__":

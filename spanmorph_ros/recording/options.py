@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from spanmorph_ros.core.config import ConfigError, param
 
 COMPRESSIONS = ("zstd", "lz4", "none")
+WRITE_ERROR_POLICIES = ("keep_running", "exit")
+_TOPIC_NAME = re.compile(r"(~/|/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*|~")
 
 
 def split_names(text: str) -> tuple[str, ...]:
@@ -23,6 +25,19 @@ def split_names(text: str) -> tuple[str, ...]:
 def is_hidden(topic: str) -> bool:
     """True for hidden topics: a name component starts with an underscore (ROS convention)."""
     return any(part.startswith("_") for part in topic.split("/"))
+
+
+def is_topic_name(name: str) -> bool:
+    """True for a valid ROS 2 topic name without substitutions: absolute, relative or private
+    (``~/``); tokens of letters, digits and underscores, none starting with a digit."""
+    return _TOPIC_NAME.fullmatch(name) is not None
+
+
+def check_topic_name(key: str, name: str) -> None:
+    """Raise :class:`ConfigError` for ``key`` unless ``name`` :func:`is_topic_name`."""
+    if not is_topic_name(name):
+        raise ConfigError(key, f"{name!r} is not a valid ROS topic name (tokens of letters, digits and _ "
+                               "separated by /, none starting with a digit)")
 
 
 def _check_regex(key: str, pattern: str) -> None:
@@ -54,11 +69,20 @@ class RecordOptions:
     qos_depth: int = param(1000, "subscription queue depth (KEEP_LAST)", lo=1, hi=100000)
     discovery_period: float = param(0.2, "graph poll period for topics that appear later", unit="s",
                                     lo=0.01, hi=60.0)
+    on_write_error: str = param("keep_running", "after a write error (full disk, I/O error) the bag is "
+                                "closed; keep_running: the node stays up without recording (ERROR on "
+                                "/diagnostics, exit code 1 when stopped); exit: it exits with code 1",
+                                choices=WRITE_ERROR_POLICIES)
+    write_reserve: int = param(8 << 20, "disk space held in the bag folder (.reserve) and released on a "
+                               "write error, to make room for closing the bag (the last file's summary "
+                               "and metadata.yaml)", unit="B", lo=0, hi=1 << 30)
 
     def validate(self) -> None:
-        """At least one selection; regular expressions must compile."""
+        """At least one selection; valid topic names; regular expressions must compile."""
         if not (self.topic_list() or self.all_topics or self.regex):
             raise ConfigError("topics", "nothing selected: give topics, all_topics or regex")
+        for name in self.topic_list():
+            check_topic_name("topics", name)
         _check_regex("regex", self.regex)
         _check_regex("exclude", self.exclude)
 
@@ -92,13 +116,19 @@ class PlayOptions:
     wait_subscribers: float = param(0.0, "wait up to this long for every topic to have a subscriber",
                                     unit="s", lo=0.0, hi=3600.0)
     qos_depth: int = param(100, "publisher queue depth (KEEP_LAST)", lo=1, hi=100000)
+    allow_commands: bool = param(False, "publish control topics even while a rig driver is running")
 
     def validate(self) -> None:
-        """Remaps must read ``old:=new``."""
+        """Remaps must read ``old:=new`` with valid names, each ``old`` once."""
+        seen: set[str] = set()
         for i, item in enumerate(self.remap):
             old, sep, new = item.partition(":=")
             if not (sep and old and new):
                 raise ConfigError(f"remap[{i}]", f"{item!r} is not of the form old:=new")
+            check_topic_name(f"remap[{i}]", new)
+            if old in seen:
+                raise ConfigError(f"remap[{i}]", f"{old} is remapped twice")
+            seen.add(old)
 
     def remaps(self) -> dict[str, str]:
         """The remaps as ``{old: new}``."""

@@ -9,6 +9,7 @@ read. rosbags' failures (and any decoding error on a damaged file) become one-li
 from __future__ import annotations
 
 import datetime as dt
+import os
 import struct
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
@@ -35,7 +36,7 @@ _DAMAGE = (ReaderError, McapError, yaml.YAMLError, OSError, ValueError, KeyError
 def resolve(path: str | Path) -> Path:
     """Check that ``path`` is a bag folder with metadata.yaml or an .mcap file; return it."""
     path = Path(path)
-    if not path.exists():
+    if not os.path.exists(path):  # False also for a name too long to look up
         raise BagNotFoundError(f"{path}: no such file or folder")
     if path.is_dir():
         if not (path / METADATA).is_file():
@@ -47,11 +48,17 @@ def resolve(path: str | Path) -> Path:
     return path
 
 
+def one_line(exc: BaseException) -> str:
+    """``exc``'s message on one line (YAML errors span several)."""
+    return " ".join(str(exc).split())
+
+
 def _guard(path: Path, action: Callable[[], T]) -> T:
     try:
         return action()
     except _DAMAGE as exc:
-        raise BagFormatError(f"{path}: unreadable bag: {exc}".rstrip(".") + f" ({RECOVER_HINT})") from None
+        raise BagFormatError(f"{path}: unreadable bag: {one_line(exc)}".rstrip(".") + f" ({RECOVER_HINT})"
+                             ) from None
 
 
 def _mcap_distro(path: Path) -> str:

@@ -9,6 +9,7 @@ Input files map one to one onto output files.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from mcap.records import Channel, Message
 from mcap.records import Schema as McapSchema
 from rosbags.rosbag2.metadata import parse_qos
 
-from spanmorph_ros.recording.errors import BagExistsError, BagFormatError, BagNotFoundError
+from spanmorph_ros.recording.errors import BagExistsError, BagFormatError, BagNotFoundError, BagWriteError
 from spanmorph_ros.recording.scan import FileScan, scan_file
 from spanmorph_ros.recording.typestore import Schema
 from spanmorph_ros.recording.writer import BagWriter, Topic
@@ -57,7 +58,7 @@ def _index(path: Path) -> int:
 
 def input_files(path: Path) -> list[Path]:
     """The .mcap files of ``path`` in recording order (split index)."""
-    if not path.exists():
+    if not os.path.exists(path):  # False also for a name too long to look up
         raise BagNotFoundError(f"{path}: no such file or folder")
     if path.is_file():
         if path.suffix != ".mcap":
@@ -99,11 +100,15 @@ class _Copier:
 
 def recover(path: str | Path, output: str | Path | None = None, *,
             compression: str = "zstd") -> RecoverReport:
-    """Recover ``path`` into ``output`` (default :func:`default_output`); the input is not modified."""
+    """Recover ``path`` into ``output`` (default :func:`default_output`); the input is not modified.
+
+    Raises:
+        BagWriteError: writing the output failed (it is removed).
+    """
     path = Path(path)
     files = input_files(path)
     out = Path(output) if output is not None else default_output(path)
-    if out.exists():
+    if os.path.lexists(out):
         raise BagExistsError(f"{out} exists already; choose another output with -o")
     if out.resolve() == path.resolve() or path.resolve() in out.resolve().parents:
         raise BagExistsError(f"{out}: the output must not be inside the input")
@@ -116,6 +121,10 @@ def recover(path: str | Path, output: str | Path | None = None, *,
                 writer.split()
             report.files.append(scan_file(file, copier))
         writer.close()
+    except BagWriteError as exc:
+        shutil.rmtree(out, ignore_errors=True)
+        raise BagWriteError(f"{out}: write error: {exc.reason}; the incomplete output was removed",
+                            exc.reason, closed=False) from None
     except BaseException:
         writer.close()
         shutil.rmtree(out, ignore_errors=True)

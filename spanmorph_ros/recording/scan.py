@@ -1,9 +1,11 @@
 """A tolerant front-to-back pass over one MCAP file, chunk by chunk (no index needed).
 
-Used by ``bag verify`` (CRC and count checks) and ``bag recover`` (rewrite what is intact). A
-chunk counts only if it is complete, decompresses and matches its CRC; its messages are handed
-over all at once, so a truncated or damaged chunk contributes nothing. Reading stops at the
-footer, or at the first record that is cut short (a recording that was killed).
+Used by ``bag verify`` (CRC and count checks), ``bag recover`` (rewrite what is intact) and the
+writer after a write error (the summary of what a file holds). A chunk counts only if it is
+complete, decompresses and matches its CRC; its messages are handed over all at once, so a
+truncated or damaged chunk contributes nothing. The pass also collects what a summary indexes:
+the intact chunks of the data section with their message indexes, and the metadata records.
+Reading stops at the footer, or at the first record that is cut short (a recording that was killed).
 """
 
 from __future__ import annotations
@@ -16,7 +18,19 @@ from pathlib import Path
 
 import zstandard
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Channel, Chunk, ChunkIndex, Footer, Message, Schema, Statistics
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 OnMessage = Callable[[Channel, Schema | None, Message], None]
@@ -40,6 +54,9 @@ class FileScan:
     footer: Footer | None = None
     stopped: str = ""  # why the pass ended before the footer ("" if it reached it)
     good_end: int = 0  # offset after the last complete record
+    data_end: int = 0  # offset of the DataEnd record (0: none)
+    index: list[ChunkIndex] = field(default_factory=list)  # the intact chunks of the data section
+    metadata: list[MetadataIndex] = field(default_factory=list)  # metadata records of the data section
     message_count: int = 0  # messages in intact chunks
     first: int = 0
     last: int = 0
@@ -69,6 +86,7 @@ def scan_file(path: str | Path, on_message: OnMessage | None = None) -> FileScan
     with open(path, "rb") as f:
         reader = StreamReader(f, emit_chunks=True, record_size_limit=max(scan.size, 1))
         records = reader.records
+        current: ChunkIndex | None = None  # the intact chunk the message indexes that follow belong to
         while True:
             try:
                 record = next(records, None)
@@ -84,22 +102,41 @@ def scan_file(path: str | Path, on_message: OnMessage | None = None) -> FileScan
                 return scan
             start = scan.good_end
             scan.good_end = f.tell()
+            if isinstance(record, MessageIndex) and current is not None:
+                current.message_index_offsets[record.channel_id] = start
+                chunk_end = current.chunk_start_offset + current.chunk_length
+                current.message_index_length = scan.good_end - chunk_end
+                continue
+            current = None
             if isinstance(record, Chunk):
-                _take_chunk(scan, record, start, on_message)
+                current = _take_chunk(scan, record, start, scan.good_end - start, on_message)
+            elif isinstance(record, DataEnd):
+                scan.data_end = start
+            elif isinstance(record, Metadata) and not scan.data_end:
+                scan.metadata.append(MetadataIndex(start, scan.good_end - start, record.name))
             else:
                 _take(scan, record, on_message)
 
 
-def _take_chunk(scan: FileScan, chunk: Chunk, offset: int, on_message: OnMessage | None) -> None:
+def _take_chunk(scan: FileScan, chunk: Chunk, offset: int, length: int,
+                on_message: OnMessage | None) -> ChunkIndex | None:
+    """Take the messages of an intact chunk; return its index entry (None if it is damaged)."""
     try:
         inner = breakup_chunk(chunk, validate_crc=True)
     except (CRCValidationError, McapError, ValueError, RuntimeError, struct.error,
             zstandard.ZstdError) as exc:
         scan.bad_chunks.append(f"chunk at byte {offset}: {type(exc).__name__}: {exc}")
-        return
+        return None
     scan.chunks += 1
     for record in inner:
         _take(scan, record, on_message)
+    index = ChunkIndex(message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+                       chunk_start_offset=offset, chunk_length=length, message_index_offsets={},
+                       message_index_length=0, compression=chunk.compression, compressed_size=len(chunk.data),
+                       uncompressed_size=chunk.uncompressed_size)
+    if not scan.data_end:
+        scan.index.append(index)
+    return index
 
 
 def _take(scan: FileScan, record: object, on_message: OnMessage | None) -> None:

@@ -2,8 +2,11 @@
 
 Per file: magic, header and footer present; every chunk complete, decompressible and matching its
 CRC; the summary CRC; the summary's statistics (message count, per-channel counts, chunk count)
-and chunk indexes agree with what the chunks hold. Per bag: metadata.yaml's per-topic and per-file
-message counts agree with the files.
+and chunk indexes agree with what the chunks hold; a file without summary (valid MCAP, but
+readers must scan it, and rosbags then needs its messages in time order) is reported. Per bag:
+metadata.yaml's version is one rosbag2 reads, and its per-topic and per-file message counts agree
+with the files. A single file that does not start with the MCAP magic is not a bag
+(:class:`~spanmorph_ros.recording.errors.BagFormatError`).
 
 Loss: the recorder stores each message's publication sequence number (per publisher, +1 per
 publish). On a topic with one publisher, a jump in that number between the first and the last
@@ -19,11 +22,12 @@ from pathlib import Path
 
 import yaml
 from mcap.records import Channel, Message, Schema
+from mcap.writer import MCAP0_MAGIC
 
 from spanmorph_ros.recording.errors import BagFormatError
-from spanmorph_ros.recording.reader import resolve
+from spanmorph_ros.recording.reader import one_line, resolve
 from spanmorph_ros.recording.scan import FileScan, scan_file
-from spanmorph_ros.recording.writer import METADATA
+from spanmorph_ros.recording.writer import METADATA, METADATA_VERSION
 
 
 @dataclass
@@ -89,6 +93,8 @@ def check_file(scan: FileScan) -> list[str]:
         problems.append(f"{name}: {scan.orphans} messages on undefined channels")
     if scan.footer is None:
         return problems + [f"{name}: no footer (not closed)"]
+    if not scan.footer.summary_start:
+        return problems + [f"{name}: no summary (unindexed; `spanmorph bag recover` writes an indexed copy)"]
     if not scan.summary_crc_ok():
         problems.append(f"{name}: summary CRC mismatch")
     stats = scan.statistics
@@ -110,6 +116,7 @@ def check_file(scan: FileScan) -> list[str]:
 
 @dataclass(frozen=True)
 class _Listed:
+    version: int
     files: list[str]
     topics: dict[str, int]
     per_file: dict[str, int]
@@ -120,13 +127,14 @@ def _listed(path: Path) -> _Listed:
     """What metadata.yaml claims."""
     try:
         meta = yaml.safe_load((path / METADATA).read_text())["rosbag2_bagfile_information"]
-        return _Listed([Path(str(f)).name for f in meta["relative_file_paths"]],
+        return _Listed(int(meta["version"]), [Path(str(f)).name for f in meta["relative_file_paths"]],
                        {str(t["topic_metadata"]["name"]): int(t["message_count"])
                         for t in meta["topics_with_message_count"]},
                        {Path(str(f["path"])).name: int(f["message_count"]) for f in meta.get("files") or []},
                        int(meta["message_count"]))
     except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-        raise BagFormatError(f"{path / METADATA}: unreadable: {type(exc).__name__}: {exc}") from None
+        raise BagFormatError(f"{path / METADATA}: unreadable: {type(exc).__name__}: {one_line(exc)}"
+                             ) from None
 
 
 def _loss(sequences: dict[str, Sequence]) -> list[str]:
@@ -141,10 +149,15 @@ def verify(path: str | Path) -> VerifyReport:
     sequences = _Sequences()
     report = VerifyReport(sequences=sequences)
     if path.is_file():
+        with open(path, "rb") as f:
+            if f.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
+                raise BagFormatError(f"{path}: not an MCAP file (no MCAP magic at its start)")
         report.files.append(scan_file(path, sequences))
         report.problems += check_file(report.files[0]) + _loss(sequences)
         return report
     listed = _listed(path)
+    if not 1 <= listed.version <= METADATA_VERSION:
+        report.problems.append(f"{METADATA}: version {listed.version}: rosbag2 reads 1..{METADATA_VERSION}")
     for name in listed.files:
         if not (path / name).is_file():
             report.problems.append(f"{name}: listed in {METADATA} but missing")

@@ -10,7 +10,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.verify import verify
 from spanmorph_ros.recording.writer import BagWriter, Topic
+from spanmorph_ros.ros import dds
 
 SECONDS = float(os.environ.get("SPANMORPH_RECORD_SECONDS", "3"))
 CLI = [sys.executable, "-m", "spanmorph_ros.cli"]
@@ -65,16 +66,30 @@ TRAFFIC = [
 
 @pytest.fixture()
 def node():
-    rclpy.init()
+    dds.init()  # loopback sockets, as every node of the project
     n = rclpy.create_node("recording_test")
     yield n
     n.destroy_node()
     rclpy.shutdown()
 
 
-def spawn(cmd: list[str], tmp: Path, name: str, **kwargs) -> subprocess.Popen:
-    log = open(tmp / f"{name}.log", "w")
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, **kwargs)
+@pytest.fixture()
+def spawn(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen]]:
+    """``spawn(cmd, name, **popen)``: a process in a group of its own, output to tmp/<name>.log;
+    groups still running when the test ends are SIGKILLed."""
+    procs: list[subprocess.Popen] = []
+
+    def start(cmd: list[str], name: str, **kwargs) -> subprocess.Popen:
+        with open(tmp_path / f"{name}.log", "w") as log:
+            procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                          **kwargs))
+        return procs[-1]
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
 
 def wait_matched(publishers: list, count: int = 1, timeout: float = 15.0) -> None:
@@ -111,15 +126,22 @@ def publish(node, traffic: list, scale: float, seconds: float, *, subscribers: i
     return sent, start
 
 
+def ours(topic: str, msg: object) -> bool:
+    """False for the recorder's own status on /diagnostics (it records what it publishes)."""
+    return topic != "/diagnostics" or msg.status[0].name == "recorder_test"
+
+
 def decoded_indices(path: Path) -> dict[str, list[int]]:
-    """Message indices per topic, decoded by mcap + mcap_ros2 (not rosbags, not rclpy)."""
+    """Message indices per topic of the test's messages, decoded by mcap + mcap_ros2 (not rosbags,
+    not rclpy)."""
     index = {topic: key for topic, *_, key in TRAFFIC}
     out: dict[str, list[int]] = {}
     for file in sorted(path.glob("*.mcap")):
         with open(file, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             for _, channel, _, msg in reader.iter_decoded_messages():
-                out.setdefault(channel.topic, []).append(index[channel.topic](msg))
+                if ours(channel.topic, msg):
+                    out.setdefault(channel.topic, []).append(index[channel.topic](msg))
     return out
 
 
@@ -129,16 +151,18 @@ def stop(proc: subprocess.Popen, sig: int) -> int:
 
 
 @pytest.mark.parametrize("scale", [1.0, 10.0])
-def test_nothing_is_lost_at_graph_rates(node, tmp_path, scale):
+def test_nothing_is_lost_at_graph_rates(node, tmp_path, spawn, scale):
     topics = [t for t, *_ in TRAFFIC]
-    rec = spawn([*CLI, "record", *topics, "-o", str(tmp_path / "bag")], tmp_path, "rec")
+    rec = spawn([*CLI, "record", *topics, "-o", str(tmp_path / "bag")], "rec")
     sent, _ = publish(node, TRAFFIC, scale, SECONDS)
     assert stop(rec, signal.SIGINT) == 0
     report = verify(tmp_path / "bag")
     assert report.ok, report.problems
-    assert report.topic_counts() == sent
-    assert all(report.sequences[t].judged and report.sequences[t].missing == 0 for t in topics)
-    got = decoded_indices(tmp_path / "bag")
+    counts = report.topic_counts()
+    single = [t for t in topics if t != "/diagnostics"]  # the recorder publishes its status there too
+    assert {t: counts[t] for t in single} == {t: sent[t] for t in single}
+    assert all(report.sequences[t].judged and report.sequences[t].missing == 0 for t in single)
+    got = decoded_indices(tmp_path / "bag")  # no loss on /diagnostics either: every index is there
     assert {t: got[t] for t in topics} == {t: list(range(n)) for t, n in sent.items()}
     with Bag(tmp_path / "bag") as bag:
         (_, _, raw), *_ = bag.decoded(["/rig/raw"])
@@ -146,16 +170,17 @@ def test_nothing_is_lost_at_graph_rates(node, tmp_path, scale):
         valves = [m for _, _, m in bag.decoded(["/valve/shoulder/command"])]
         assert [m.dac_counts for m in valves] == [k % 256 for k in range(len(valves))]
     log = (tmp_path / "rec.log").read_text()
-    assert f"wrote {sum(sent.values())} messages on {len(topics)} topics" in log
+    assert f"wrote {sum(counts.values())} messages on {len(topics)} topics" in log
+    assert all(f"  {t}: {counts[t]}\n" in log for t in topics)
 
 
-def test_signals_close_the_bag_and_sigkill_is_recoverable(node, tmp_path):
+def test_signals_close_the_bag_and_sigkill_is_recoverable(node, tmp_path, spawn):
     topics = "/joints/state /rig/raw"
-    rec_int = spawn([*CLI, "record", *topics.split(), "-o", str(tmp_path / "int")], tmp_path, "int")
+    rec_int = spawn([*CLI, "record", *topics.split(), "-o", str(tmp_path / "int")], "int")
     rec_term = spawn([*NODE, "--ros-args", "-r", "__node:=rec_term", "-p", f"output:={tmp_path / 'term'}",
-                      "-p", f"topics:={topics}"], tmp_path, "term")
+                      "-p", f"topics:={topics}"], "term")
     rec_kill = spawn([*NODE, "--ros-args", "-r", "__node:=rec_kill", "-p", f"output:={tmp_path / 'kill'}",
-                      "-p", f"topics:={topics}"], tmp_path, "kill")
+                      "-p", f"topics:={topics}"], "kill")
     sent_at: dict[str, float] = {}
 
     def signal_at(name: str, proc: subprocess.Popen, sig: int) -> Callable[[], None]:
@@ -223,11 +248,11 @@ def collect(node, topics: dict[str, type], proc: subprocess.Popen, until: Callab
     return got
 
 
-def test_replay_keeps_recorded_timing_and_applies_remap(node, tmp_path):
+def test_replay_keeps_recorded_timing_and_applies_remap(node, tmp_path, spawn):
     stamps = synthetic_bag(tmp_path / "bag")
     on_span = np.array([s for i, s in enumerate(stamps) if i % 5 != 4])
     proc = spawn([*CLI, "bag", "play", str(tmp_path / "bag"), "--topics", "/span/command",
-                  "--remap", "/span/command:=/replayed", "--wait-subscribers", "10"], tmp_path, "play",
+                  "--remap", "/span/command:=/replayed", "--wait-subscribers", "10"], "play",
                  stdin=subprocess.DEVNULL)
     got = collect(node, {"/replayed": Float64, "/other": Float64}, proc,
                   lambda g: len(g["/replayed"]) >= len(on_span))
@@ -242,10 +267,10 @@ def test_replay_keeps_recorded_timing_and_applies_remap(node, tmp_path):
     assert p99 < 2.0, f"p99 interval error {p99:.2f} ms"
 
 
-def test_replay_publishes_clock_at_rate(node, tmp_path):
+def test_replay_publishes_clock_at_rate(node, tmp_path, spawn):
     stamps = synthetic_bag(tmp_path / "bag", n=150)
     proc = spawn([*CLI, "bag", "play", str(tmp_path / "bag"), "--rate", "2", "--clock", "50",
-                  "--topics", "/span/command", "--wait-subscribers", "10"], tmp_path, "play",
+                  "--topics", "/span/command", "--wait-subscribers", "10"], "play",
                  stdin=subprocess.DEVNULL)
     got = collect(node, {"/clock": Clock, "/span/command": Float64}, proc,
                   lambda g: len(g["/span/command"]) >= 120)
@@ -256,20 +281,53 @@ def test_replay_publishes_clock_at_rate(node, tmp_path):
     assert len(ticks) == math.floor((stamps[-1] - stamps[0]) / 40e6) + 1
 
 
-def test_replay_rejects_unknown_topics(tmp_path):
-    synthetic_bag(tmp_path / "bag", n=10)
-    for extra in (["--topics", "/nope"], ["--remap", "/nope:=/x"]):
-        out = subprocess.run([*CLI, "bag", "play", str(tmp_path / "bag"), *extra], capture_output=True,
-                             text=True, stdin=subprocess.DEVNULL)
-        err = out.stderr.strip()
-        assert out.returncode == 2 and "not in the bag: /nope" in err and len(err.splitlines()) == 1, err
+@pytest.mark.parametrize("extra, message", [
+    (["--topics", "/nope"], "not in the bag: /nope"),
+    (["--remap", "/nope:=/x"], "not in the bag: /nope"),
+    (["--start-offset", "100"], "--start-offset 100 s is beyond the end of the bag (0.450 s long)"),
+    (["--remap", "/span/command:=/x", "/text:=/x"],
+     "/x would carry two types (std_msgs/msg/Float64, std_msgs/msg/String)"),
+], ids=["topic-unknown", "remap-source-unknown", "start-offset-beyond-end", "two-types-one-name"])
+def test_replay_refuses_what_it_cannot_play_as_asked(tmp_path, extra, message):
+    types = default_types()
+    with BagWriter(tmp_path / "bag") as w:
+        for topic, typ, msg in (("/span/command", "std_msgs/msg/Float64", types.message_class(
+                "std_msgs/msg/Float64")(1.0)), ("/text", "std_msgs/msg/String",
+                                               types.message_class("std_msgs/msg/String")("hi"))):
+            topic_id = w.add_topic(Topic(topic, types.schema(typ)))
+            for i in range(10):
+                w.write(topic_id, 1_700_000_000_000_000_000 + i * 50_000_000, types.serialize(msg, typ))
+    out = subprocess.run([*CLI, "bag", "play", str(tmp_path / "bag"), *extra], capture_output=True,
+                         text=True, stdin=subprocess.DEVNULL, timeout=60)
+    err = out.stderr.strip()
+    assert out.returncode == 2 and message in err and len(err.splitlines()) == 1, err
 
 
-def test_space_pauses_and_resumes_on_a_terminal(node, tmp_path):
+@pytest.mark.parametrize("output, message", [
+    ("/dev/null/bag", "output: /dev/null/bag: cannot create the bag folder: Not a directory"),
+    ("/proc/no/bag", "cannot create the bag folder"),
+    ("{tmp}/" + "a" * 300, "cannot create the bag folder: File name too long"),
+], ids=["under-a-file", "uncreatable", "name-too-long"])
+def test_record_refuses_an_output_it_cannot_create(tmp_path, output, message):
+    out = subprocess.run([*CLI, "record", "-a", "-o", output.format(tmp=tmp_path)], capture_output=True,
+                         text=True, stdin=subprocess.DEVNULL, timeout=60)
+    err = out.stderr.strip()
+    assert out.returncode == 2 and message in err and len(err.splitlines()) == 1, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_record_resolves_relative_topic_names(node, tmp_path, spawn):
+    rec = spawn([*CLI, "record", "joints/state", "-o", str(tmp_path / "bag")], "rec")
+    sent, _ = publish(node, TRAFFIC[:1], 1.0, 1.0)
+    assert stop(rec, signal.SIGINT) == 0
+    assert verify(tmp_path / "bag").topic_counts() == sent == {"/joints/state": 100}
+
+
+def test_space_pauses_and_resumes_on_a_terminal(node, tmp_path, spawn):
     stamps = synthetic_bag(tmp_path / "bag", n=200)
     master, slave = pty.openpty()
     proc = spawn([*CLI, "bag", "play", str(tmp_path / "bag"), "--topics", "/span/command",
-                  "--wait-subscribers", "10"], tmp_path, "play", stdin=slave)
+                  "--wait-subscribers", "10"], "play", stdin=slave)
     os.close(slave)
     pressed: list[int] = []
 

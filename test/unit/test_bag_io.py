@@ -1,7 +1,9 @@
 """Bags without ROS: write, read back with three readers, info, verify, recover, and bad input."""
 
+import errno
 import hashlib
 import math
+import os
 from importlib.metadata import version
 from pathlib import Path
 
@@ -15,14 +17,22 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 
 from spanmorph_ros.cli import main
+from spanmorph_ros.recording import writer
 from spanmorph_ros.recording.distro import RCLPY_MAJOR, ros_distro
-from spanmorph_ros.recording.errors import BagExistsError, BagFormatError, UnknownTopicError
+from spanmorph_ros.recording.errors import (
+    BagExistsError,
+    BagFormatError,
+    BagOutputError,
+    BagWriteError,
+    UnknownTopicError,
+)
 from spanmorph_ros.recording.qos import subscription_qos
 from spanmorph_ros.recording.reader import Bag, format_info, info
 from spanmorph_ros.recording.recover import recover
+from spanmorph_ros.recording.scan import scan_file
 from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.verify import verify
-from spanmorph_ros.recording.writer import METADATA, BagWriter, Topic
+from spanmorph_ros.recording.writer import METADATA, RESERVE, BagWriter, Topic, end_file
 
 T = default_types()
 T0 = 1_700_000_000_000_000_000
@@ -43,18 +53,23 @@ def wing_target(i: int) -> bytes:
     return T.serialize(msg, WT)
 
 
-def write_bag(path: Path, n: int = 300, **kwargs) -> Path:
+def fill(w: BagWriter, n: int) -> None:
     """/joints/state at 100 Hz and /wing/target at 50 Hz; publish time 1 ms before log time."""
+    js = w.add_topic(Topic("/joints/state", T.schema(JS), (subscription_qos([], 10),)))
+    wt = w.add_topic(Topic("/wing/target", T.schema(WT)))
+    for i in range(n):
+        stamp = T0 + i * 10_000_000
+        w.write(js, stamp, joint_state(i), stamp - 1_000_000, i + 1)
+        if i % 2 == 0:
+            w.write(wt, stamp + 1, wing_target(i // 2), None, i // 2 + 1)
+        if i % 50 == 49:
+            w.flush()
+
+
+def write_bag(path: Path, n: int = 300, **kwargs) -> Path:
+    """:func:`fill` a new bag."""
     with BagWriter(path, **kwargs) as w:
-        js = w.add_topic(Topic("/joints/state", T.schema(JS), (subscription_qos([], 10),)))
-        wt = w.add_topic(Topic("/wing/target", T.schema(WT)))
-        for i in range(n):
-            stamp = T0 + i * 10_000_000
-            w.write(js, stamp, joint_state(i), stamp - 1_000_000, i + 1)
-            if i % 2 == 0:
-                w.write(wt, stamp + 1, wing_target(i // 2), None, i // 2 + 1)
-            if i % 50 == 49:
-                w.flush()
+        fill(w, n)
     return path
 
 
@@ -265,33 +280,139 @@ def test_recover_keeps_split_files(tmp_path):
     assert names == ["out_0.mcap", "out_1.mcap", "out_2.mcap"]
 
 
-@pytest.mark.parametrize("make, command, message", [
-    (lambda p: p / "missing", "info", "no such file or folder"),
-    (lambda p: p, "info", "folder has no metadata.yaml and no .mcap file"),
-    (lambda p: truncated_copy(write_bag(p / "b", n=300), p / "cut", 5000), "info",
-     "folder has no metadata.yaml (it holds cut_0.mcap; run `spanmorph bag recover PATH`"),
-    (lambda p: _file(p / "x.mcap", b"garbage"), "info", "unreadable bag"),
-    (lambda p: _file(p / "x.txt", b"garbage"), "info", "not a bag"),
-    (lambda p: _truncated_with_metadata(p), "info", "unreadable bag"),
-    (lambda p: _truncated_with_metadata(p), "play", "unreadable bag"),
-    (lambda p: p / "missing", "play", "no such file or folder"),
-    (lambda p: _truncated_with_metadata(p), "verify", "no such file"),
-    (lambda p: p / "missing", "recover", "no such file or folder"),
-    (lambda p: p, "recover", "no .mcap file"),
-    (lambda p: _file(p / "x.mcap", b"garbage"), "recover", "nothing recoverable"),
-    (lambda p: write_bag(p / "b", n=10), "play --remap nocolon", "old:=new"),
-    (lambda p: write_bag(p / "b", n=10), "play --rate 0", "out of range"),
-])
+def _good(base: Path) -> Path:
+    return write_bag(base / "b", n=10)
+
+
+def _with_metadata(base: Path, text: bytes) -> Path:
+    """A bag whose metadata.yaml is replaced by ``text``."""
+    bag = _good(base)
+    (bag / METADATA).write_bytes(text)
+    return bag
+
+
+def _version_99(base: Path) -> Path:
+    bag = _good(base)
+    meta = bag / METADATA
+    meta.write_text(meta.read_text().replace("version: 9\n", "version: 99\n"))
+    return bag
+
+
+def _without_file(base: Path) -> Path:
+    bag = _good(base)
+    (bag / "b_0.mcap").unlink()
+    return bag
+
+
+BINARY = bytes(range(256)) * 8
+BAD_INPUT = {  # id: (make the target in tmp, command, message)
+    "info-missing": (lambda p: p / "missing", "info", "no such file or folder"),
+    "info-empty-folder": (lambda p: p, "info", "folder has no metadata.yaml and no .mcap file"),
+    "info-killed-recording":
+        (lambda p: truncated_copy(write_bag(p / "b", n=300), p / "cut", 5000), "info",
+         "folder has no metadata.yaml (it holds cut_0.mcap; run `spanmorph bag recover PATH`"),
+    "info-text-as-mcap":
+        (lambda p: _file(p / "x.mcap", b"garbage"), "info", "unreadable bag: File magic is invalid"),
+    "info-empty-mcap": (lambda p: _file(p / "x.mcap", b""), "info", "unreadable bag"),
+    "info-binary-mcap": (lambda p: _file(p / "x.mcap", BINARY), "info", "unreadable bag"),
+    "info-text-file": (lambda p: _file(p / "x.txt", b"garbage"), "info", "not a bag"),
+    "info-binary-file": (lambda p: _file(p / "x.bin", BINARY), "info", "not a bag"),
+    "info-device": (lambda p: Path("/dev/null"), "info", "not a bag"),
+    "info-empty-path": (lambda p: "", "info", "argument PATH: an empty path is not allowed"),
+    "info-blank-path": (lambda p: " ", "info", "argument PATH: an empty path is not allowed"),
+    "info-name-too-long": (lambda p: p / ("a" * 300), "info", "no such file or folder"),
+    "info-truncated": (lambda p: _truncated_with_metadata(p), "info", "unreadable bag"),
+    "info-yaml-syntax":
+        (lambda p: _with_metadata(p, b"[1, 2"), "info", "unreadable bag: Could not load YAML"),
+    "info-yaml-list":
+        (lambda p: _with_metadata(p, b"[1, 2]"), "info", "unreadable bag: Invalid bag metadata"),
+    "info-yaml-string":
+        (lambda p: _with_metadata(p, b"just text"), "info", "unreadable bag: Invalid bag metadata"),
+    "info-yaml-empty": (lambda p: _with_metadata(p, b""), "info", "unreadable bag"),
+    "info-yaml-binary": (lambda p: _with_metadata(p, BINARY), "info", "unreadable bag"),
+    "info-yaml-keys-missing":
+        (lambda p: _with_metadata(p, b"rosbag2_bagfile_information: {version: 9}"), "info",
+         "unreadable bag: A metadata key is missing"),
+    "info-version-99": (_version_99, "info", "version 99 not supported"),
+    "info-file-missing": (_without_file, "info", "files are missing"),
+    "verify-missing": (lambda p: p / "missing", "verify", "no such file or folder"),
+    "verify-empty-folder": (lambda p: p, "verify", "folder has no metadata.yaml and no .mcap file"),
+    "verify-text-as-mcap": (lambda p: _file(p / "x.mcap", b"garbage"), "verify", "not an MCAP file"),
+    "verify-empty-mcap": (lambda p: _file(p / "x.mcap", b""), "verify", "not an MCAP file"),
+    "verify-binary-mcap": (lambda p: _file(p / "x.mcap", BINARY), "verify", "not an MCAP file"),
+    "verify-binary-file": (lambda p: _file(p / "x.bin", BINARY), "verify", "not a bag"),
+    "verify-empty-path": (lambda p: "", "verify", "argument PATH: an empty path is not allowed"),
+    "verify-yaml-syntax":
+        (lambda p: _with_metadata(p, b"[1, 2"), "verify", "metadata.yaml: unreadable: ParserError"),
+    "verify-yaml-list":
+        (lambda p: _with_metadata(p, b"[1, 2]"), "verify", "metadata.yaml: unreadable: TypeError"),
+    "verify-yaml-binary":
+        (lambda p: _with_metadata(p, BINARY), "verify", "metadata.yaml: unreadable: UnicodeDecodeError"),
+    "verify-yaml-keys-missing":
+        (lambda p: _with_metadata(p, b"rosbag2_bagfile_information: {version: 9}"), "verify",
+         "metadata.yaml: unreadable: KeyError"),
+    "play-missing": (lambda p: p / "missing", "play", "no such file or folder"),
+    "play-empty-folder": (lambda p: p, "play", "folder has no metadata.yaml and no .mcap file"),
+    "play-text-as-mcap": (lambda p: _file(p / "x.mcap", b"garbage"), "play", "unreadable bag"),
+    "play-binary-file": (lambda p: _file(p / "x.bin", BINARY), "play", "not a bag"),
+    "play-empty-path": (lambda p: "", "play", "argument PATH: an empty path is not allowed"),
+    "play-truncated": (lambda p: _truncated_with_metadata(p), "play", "unreadable bag"),
+    "play-yaml-syntax":
+        (lambda p: _with_metadata(p, b"[1, 2"), "play", "unreadable bag: Could not load YAML"),
+    "play-remap-no-colon": (_good, "play --remap nocolon", "old:=new"),
+    "play-remap-bad-name": (_good, "play --remap /joints/state:=/no+name", "not a valid ROS topic name"),
+    "play-remap-twice":
+        (_good, "play --remap /joints/state:=/a /joints/state:=/b", "/joints/state is remapped twice"),
+    "play-rate-0": (_good, "play --rate 0", "rate: 0.0 is out of range"),
+    "play-rate-negative": (_good, "play --rate -1", "rate: -1.0 is out of range"),
+    "play-rate-1000": (_good, "play --rate 1000", "rate: 1000.0 is out of range"),
+    "play-rate-nan": (_good, "play --rate nan", "rate: NaN is not allowed"),
+    "play-rate-inf": (_good, "play --rate inf", "rate: inf is out of range"),
+    "play-rate-text": (_good, "play --rate fast", "argument -r/--rate: invalid float value: 'fast'"),
+    "play-start-offset-negative": (_good, "play --start-offset -1", "start_offset: -1.0 is out of range"),
+    "play-clock-negative": (_good, "play --clock -5", "clock_hz: -5.0 is out of range"),
+    "play-delay-nan": (_good, "play --delay nan", "delay: NaN is not allowed"),
+    "play-wait-negative": (_good, "play --wait-subscribers -1", "wait_subscribers: -1.0 is out of range"),
+    "play-qos-depth-0": (_good, "play --qos-depth 0", "qos_depth: 0 is out of range"),
+    "recover-missing": (lambda p: p / "missing", "recover", "no such file or folder"),
+    "recover-empty-folder": (lambda p: p, "recover", "no .mcap file"),
+    "recover-text-as-mcap": (lambda p: _file(p / "x.mcap", b"garbage"), "recover", "nothing recoverable"),
+    "recover-text-file": (lambda p: _file(p / "x.txt", b"garbage"), "recover", "not an .mcap file"),
+    "recover-empty-path": (lambda p: "", "recover", "argument PATH: an empty path is not allowed"),
+    "recover-output-empty": (_good, "recover -o", "argument -o/--output: an empty path is not allowed"),
+    "recover-output-under-a-file":
+        (_good, "recover -o /dev/null/x", "cannot create the bag folder: Not a directory"),
+    "recover-output-uncreatable": (_good, "recover -o /proc/no/bag", "cannot create the bag folder"),
+}
+
+
+@pytest.mark.parametrize("make, command, message", BAD_INPUT.values(), ids=BAD_INPUT.keys())
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, make, command, message):
     target = make(tmp_path)
-    if command == "verify":
-        target = tmp_path / "elsewhere"
     before = tree_digest(tmp_path)
     action, *extra = command.split()
+    extra += [""] if extra == ["-o"] else []  # an empty output
     code = main(["bag", action, str(target), *extra])
     err = capsys.readouterr().err.strip()
     assert code == 2 and message in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert tree_digest(tmp_path) == before
+
+
+def test_verify_reports_an_unsupported_metadata_version(tmp_path, capsys):
+    assert main(["bag", "verify", str(_version_99(tmp_path))]) == 1
+    assert "metadata.yaml: version 99: rosbag2 reads 1..9" in capsys.readouterr().out
+
+
+def test_recover_onto_a_full_disk_is_exit_1_and_leaves_nothing(tmp_path, capsys, monkeypatch):
+    cut = truncated_copy(write_bag(tmp_path / "b", n=300), tmp_path / "cut", 12000)
+    fail_writes_after(monkeypatch, 3000)
+    assert main(["bag", "recover", str(cut)]) == 1
+    err = capsys.readouterr().err.strip()
+    removed = ("cut.recovered: write error: [Errno 28] No space left on device; "
+               "the incomplete output was removed")
+
+    assert removed in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "cut.recovered").exists()
 
 
 def test_recover_refuses_an_existing_output(tmp_path, capsys):
@@ -358,11 +479,146 @@ def test_an_empty_bag_reads_as_empty(tmp_path):
     assert verify(tmp_path / "e").ok
 
 
-@pytest.mark.parametrize("args, message", [([], "nothing selected"), (["-a", "-e", "("], "regex"),
-                                           (["-a", "--flush-period", "0"], "flush_period"),
-                                           (["-a", "-o", "{tmp}"], "exists already")])
+RECORD_BAD_INPUT = {  # id: (arguments, message)
+    "nothing-selected": ([], "nothing selected"),
+    "regex-bad": (["-a", "-e", "("], "regex: not a valid regular expression"),
+    "exclude-bad": (["-a", "-x", "["], "exclude: not a valid regular expression"),
+    "output-empty": (["-a", "-o", ""], "argument -o/--output: an empty path is not allowed"),
+    "output-blank": (["-a", "-o", "  "], "argument -o/--output: an empty path is not allowed"),
+    "output-exists": (["-a", "-o", "{tmp}"], "exists already"),
+    "topic-digit-token": (["/joints/1state"], "'/joints/1state' is not a valid ROS topic name"),
+    "topic-space": (["/a b"], "'/a b' is not a valid ROS topic name"),
+    "topic-comma": (["/a,/b"], "'/a,/b' is not a valid ROS topic name"),
+    "topic-trailing-slash": (["/joints/state/"], "is not a valid ROS topic name"),
+    "topic-empty-token": (["/joints//state"], "is not a valid ROS topic name"),
+    "topic-bad-char": (["/joints-state"], "is not a valid ROS topic name"),
+    "flush-period-0": (["-a", "--flush-period", "0"], "flush_period: 0.0 is out of range"),
+    "flush-period-nan": (["-a", "--flush-period", "nan"], "flush_period: NaN is not allowed"),
+    "chunk-size-0": (["-a", "--chunk-size", "0"], "chunk_size: 0 is out of range"),
+    "chunk-size-negative": (["-a", "--chunk-size", "-1"], "chunk_size: -1 is out of range"),
+    "chunk-size-text": (["-a", "--chunk-size", "big"], "argument --chunk-size: invalid int value: 'big'"),
+    "max-bag-size-negative": (["-a", "--max-bag-size", "-1"], "max_bag_size: -1 is out of range"),
+    "max-bag-duration-negative":
+        (["-a", "--max-bag-duration", "-1"], "max_bag_duration: -1.0 is out of range"),
+    "max-bag-duration-inf": (["-a", "--max-bag-duration", "inf"], "max_bag_duration: inf is out of range"),
+    "qos-depth-0": (["-a", "--qos-depth", "0"], "qos_depth: 0 is out of range"),
+    "write-reserve-negative": (["-a", "--write-reserve", "-1"], "write_reserve: -1 is out of range"),
+    "compression-unknown":
+        (["-a", "--compression", "gzip"], "argument --compression: invalid choice: 'gzip'"),
+    "on-write-error-unknown":
+        (["-a", "--on-write-error", "stop"], "argument --on-write-error: invalid choice: 'stop'"),
+}
+
+
+@pytest.mark.parametrize("args, message", RECORD_BAD_INPUT.values(), ids=RECORD_BAD_INPUT.keys())
 def test_record_refuses_bad_input_before_starting(tmp_path, capsys, args, message):
     code = main(["record", *[a.format(tmp=tmp_path) for a in args]])
     err = capsys.readouterr().err.strip()
     assert code == 2 and message in err and len(err.splitlines()) == 1, err
     assert list(tmp_path.iterdir()) == []
+
+
+def fail_writes_after(mp: pytest.MonkeyPatch, budget: int) -> None:
+    """The bag files' writes fail with ENOSPC once ``budget`` bytes are written (that write partly),
+    as on a full disk; closing the bag (the writer's own truncate and append) still has room."""
+    left = [budget]
+    real = writer._File.write
+
+    def write(self: writer._File, data: bytes) -> int:
+        if len(data) > left[0]:
+            os.write(self.fd, bytes(data[:left[0]]))
+            left[0] = 0
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        left[0] -= len(data)
+        return real(self, data)
+
+    mp.setattr(writer._File, "write", write)
+
+
+LAYOUTS = {"small-chunks": {"compression": "none", "chunk_size": 4096},
+           "size-splits": {"compression": "none", "max_file_size": 8000},
+           "time-splits": {"compression": "lz4", "max_file_duration": 1_000_000_000},
+           "defaults": {}}
+
+
+@settings(max_examples=60, deadline=None)
+@given(layout=st.sampled_from(sorted(LAYOUTS)), fraction=st.floats(0.0, 0.999))
+def test_a_write_error_closes_the_bag_with_what_it_holds(tmp_path_factory, layout, fraction):
+    base = tmp_path_factory.mktemp("full")
+    full = write_bag(base / "a", **LAYOUTS[layout])  # names of one length: the same bytes but for one letter
+    size = sum(p.stat().st_size for p in full.glob("*.mcap"))
+    with pytest.MonkeyPatch.context() as mp:
+        fail_writes_after(mp, 600 + int(fraction * (size - 600)))  # 600 B: the header of the first file
+        w = BagWriter(base / "b", reserve=4096, **LAYOUTS[layout])
+        assert (base / "b" / RESERVE).stat().st_size == 4096
+        with pytest.raises(BagWriteError) as caught:
+            fill(w, 300)
+            w.close()
+    err = caught.value
+    assert err is w.error and err.closed and err.reason == "[Errno 28] No space left on device"
+    with pytest.raises(BagWriteError):
+        w.write(0, T0, joint_state(0))
+    w.close()  # nothing to do
+    bag = base / "b"
+    meta = yaml.safe_load((bag / METADATA).read_text())["rosbag2_bagfile_information"]
+    assert sorted(p.name for p in bag.iterdir()) == sorted([METADATA, *meta["relative_file_paths"]])
+    report = verify(bag)
+    assert report.ok, report.problems
+    assert f"bag closed with {meta['message_count']} messages" in str(err)
+    with Bag(full) as b:
+        want = list(b.messages())
+    with Bag(bag) as b:
+        got = list(b.messages())
+    assert got == want[:len(got)] and len(got) == meta["message_count"] == sum(w.counts)
+    decoded = 0
+    for file in meta["relative_file_paths"]:
+        with open(bag / file, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            decoded += sum(1 for _ in reader.iter_decoded_messages())
+    assert decoded == len(got)
+
+
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+def test_end_file_finishes_a_file_as_mcaps_writer_does(tmp_path, layout):
+    path = write_bag(tmp_path / "b", **LAYOUTS[layout]) / "b_0.mcap"
+    data = path.read_bytes()
+    data_end = scan_file(path).data_end
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:data_end] + b"a partial record")
+    assert end_file(cut, data_end)[1] and cut.read_bytes() == data
+
+
+def test_without_room_for_the_summary_the_file_ends_with_a_footer(tmp_path, monkeypatch):
+    appended: list[int] = []
+    real = writer._append
+
+    def append(path: Path, data: bytes) -> None:
+        appended.append(len(data))
+        if len(appended) == 1:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(path, data)
+
+    monkeypatch.setattr(writer, "_append", append)
+    w = BagWriter(tmp_path / "b")
+    fail_writes_after(monkeypatch, 9000)
+    with pytest.raises(BagWriteError, match="its last file without index .*bag recover"):
+        fill(w, 300)
+    monkeypatch.undo()
+    assert appended[0] > appended[1] == 1 + 8 + 4 + 1 + 8 + 20 + 8  # DataEnd, Footer, magic
+    assert verify(tmp_path / "b").problems == ["b_0.mcap: no summary (unindexed; `spanmorph bag recover` "
+                                               "writes an indexed copy)"]
+    with Bag(tmp_path / "b") as b:  # rosbags scans it
+        assert sum(1 for _ in b.messages()) == sum(w.counts) > 0
+    assert recover(tmp_path / "b").message_count == sum(w.counts)
+
+
+def test_the_writer_refuses_where_it_cannot_create_a_bag(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(BagOutputError, match="cannot create the bag folder: Not a directory"):
+        BagWriter(tmp_path / "file" / "b")
+    with pytest.raises(BagOutputError, match="cannot create the bag: "):
+        BagWriter(tmp_path / "huge", reserve=1 << 62)  # no room for the reserve
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+    with BagWriter(tmp_path / "b", reserve=4096) as w:
+        assert (tmp_path / "b" / RESERVE).is_file()
+    assert not (tmp_path / "b" / RESERVE).exists() and w.error is None

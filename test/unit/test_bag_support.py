@@ -17,7 +17,8 @@ from rosbags.typesys import Stores
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.recording import distro
 from spanmorph_ros.recording.errors import UnknownTypeError
-from spanmorph_ros.recording.options import PlayOptions, RecordOptions, is_hidden, split_names
+from spanmorph_ros.recording.guard import control_names, is_control, published_names, refusal
+from spanmorph_ros.recording.options import PlayOptions, RecordOptions, is_hidden, is_topic_name, split_names
 from spanmorph_ros.recording.qos import playback_qos, qos_yaml, subscription_qos
 from spanmorph_ros.recording.reader import message_rate
 from spanmorph_ros.recording.schedule import PlaybackClock
@@ -25,7 +26,7 @@ from spanmorph_ros.recording.terminal import Keys
 from spanmorph_ros.recording.typestore import MessageTypes, default_types, find_msg_file, store_for
 
 PURE = ["errors", "distro", "typestore", "options", "qos", "writer", "reader", "scan", "verify", "recover",
-        "schedule", "terminal"]
+        "schedule", "terminal", "guard"]
 
 
 def test_pure_recording_modules_do_not_import_ros():
@@ -160,7 +161,10 @@ def test_record_selection_rules():
 @pytest.mark.parametrize("values, key", [({}, "topics"), ({"regex": "("}, "regex"),
                                           ({"all_topics": True, "exclude": "[a"}, "exclude"),
                                           ({"all_topics": True, "compression": "gzip"}, "compression"),
-                                          ({"all_topics": True, "flush_period": 0.0}, "flush_period")])
+                                          ({"all_topics": True, "flush_period": 0.0}, "flush_period"),
+                                          ({"topics": "/a /1b"}, "topics"), ({"topics": "a b/"}, "topics"),
+                                          ({"all_topics": True, "on_write_error": "stop"}, "on_write_error"),
+                                          ({"all_topics": True, "write_reserve": -1}, "write_reserve")])
 def test_record_options_refuse_bad_values(values, key):
     with pytest.raises(ConfigError) as err:
         build(RecordOptions, values)
@@ -181,8 +185,37 @@ def test_hidden_topics():
 def test_play_options_remaps():
     opts = build(PlayOptions, {"remap": ["/a:=/b", "/c:=/d/e"]})
     assert opts.remaps() == {"/a": "/b", "/c": "/d/e"}
-    with pytest.raises(ConfigError, match="remap\\[1\\]"):
-        build(PlayOptions, {"remap": ["/a:=/b", ":=/x"]})
+    for bad, problem in ((":=/x", "not of the form old:=new"), ("/b:=/no way", "not a valid ROS topic name"),
+                         ("/a:=/c", "/a is remapped twice")):
+        with pytest.raises(ConfigError, match=f"remap\\[1\\].*{problem}"):
+            build(PlayOptions, {"remap": ["/a:=/b", bad]})
+
+
+@pytest.mark.parametrize("name, valid", [("/a", True), ("a/b_1", True), ("~/x", True), ("/_hidden", True),
+                                         ("", False), ("/", False), ("/1a", False), ("/a/", False),
+                                         ("//a", False), ("/a b", False), ("/a-b", False),
+                                         ("/a/{node}", False)])
+def test_topic_names(name, valid):
+    assert is_topic_name(name) is valid
+
+
+def test_control_topics_are_the_ones_the_rig_acts_on():
+    control = ["/span/setpoint", "/span/command", "/span/other", "/wing/target", "/joints/target",
+               "/joints/state", "/rig/raw", "/valve/shoulder/command", "/valve/x"]
+    other = ["/wing/measured", "/pid/shoulder/state", "/rig/pressure/shoulder_A", "/diagnostics", "/clock",
+             "/replay/joints/target", "/spanx", "/valves"]
+    assert all(map(is_control, control)) and not any(map(is_control, other))
+
+
+def test_published_names_rename_graph_topics_unless_remapped():
+    names = published_names(["/diagnostics", "/rosout", "/parameter_events", "/joints/target", "/x"],
+                            {"/rosout": "/rosout", "/x": "/joints/state"})
+    assert names == {"/diagnostics": "/replay/diagnostics", "/rosout": "/rosout",
+                     "/parameter_events": "/replay/parameter_events", "/joints/target": "/joints/target",
+                     "/x": "/joints/state"}
+    assert control_names(names.values()) == ["/joints/state", "/joints/target"]  # a remap onto one counts
+    line = refusal(["/joints/target"], ["/valve_driver (named valve_driver)"], "42")
+    assert "ROS_DOMAIN_ID 42: found /valve_driver" in line and "--allow-commands" in line
 
 
 def _qos(rel: QosReliability, dur: QosDurability) -> Qos:
