@@ -48,9 +48,8 @@ from rclpy.utilities import get_default_context
 from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.graph.parameters import check_overrides
 from spanmorph_ros.ros import dds
-from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
-__all__ = ["DISCOVERY_ENV", "SHUTDOWN_GRACE", "SPIN_SLICE", "run"]  # DISCOVERY_ENV: for cli/bag.py
+__all__ = ["SHUTDOWN_GRACE", "SPIN_SLICE", "run"]
 
 SPIN_SLICE = 0.05
 """Longest time between two looks at the stop flag [s]: bounds the reaction to SIGINT/SIGTERM."""
