@@ -401,7 +401,9 @@ class SerialBackend(Backend):
             self._send_centre(port, f"first frame after reopening (fault: {self._notes['last_fault']})")
         self._handshake(time.monotonic())
         while not self._stop.is_set():
-            self._timers(port, time.monotonic())
+            # Read what is waiting before the timers judge the link: after a stall of this thread
+            # (the GIL held elsewhere, the scheduler) the board's samples are in the buffer, and the
+            # board was not silent.
             try:
                 data = port.read(port.in_waiting or 1)
             except IO_ERRORS as exc:
@@ -410,6 +412,7 @@ class SerialBackend(Backend):
                 now = time.monotonic()
                 for item in self._decoder.feed(data):
                     self._handle(port, item, now)
+            self._timers(port, time.monotonic())
         self._send_centre(port, "shutdown")
         try:
             port.flush()

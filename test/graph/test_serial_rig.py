@@ -216,12 +216,21 @@ def board_errors(values: dict[str, str]) -> int:
 
 
 def test_closed_loop_over_serial_tracks_40_then_60_percent(graph):
+    """Tracks over the link with no link fault and no rejected frame while the loop runs.
+
+    The counters are taken from the first status after the graph is up: while eight processes start
+    on two cores, the driver or the emulator can stall past the 200 ms link and board timeouts (seen
+    in 2 of 8 runs on Jazzy, 0 of 8 on Kilted, at the start only), and the link then centres and
+    reconnects as designed (test_a_stall_centres_..., test_an_unplug_then_replug_...).
+    """
     board, bringup, probe, pid = graph
+    before = probe.wait_backend(lambda level, message, values: True)[2]  # a fresh status, not the last seen
     for span in (40.0, 60.0):
         assert probe.track(span) == pytest.approx(span, abs=TOLERANCE)
     level, message, values = probe.backend()
     assert level == 0 and message.startswith("board 0x454d5531 (protocol 1.0) on ")
-    assert int(values["samples"]) > 0 and (values["faults"], values["crc_errors"]) == ("0", "0")
+    new = {key: int(values[key]) - int(before[key]) for key in ("samples", "faults", "crc_errors")}
+    assert new["samples"] > 0 and (new["faults"], new["crc_errors"]) == (0, 0), str(values)
 
 
 def test_one_percent_corrupt_bytes_are_counted_and_the_loop_still_tracks(graph):
