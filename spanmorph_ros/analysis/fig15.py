@@ -1,9 +1,10 @@
 """Fig 15 of the paper from a bag: the five stages of the control chain, and per-joint tracking.
 
 Panels (time in s from the start of the window, on the bag's log times = receive times):
-(a) span command ``/span/command`` [% of max span]; (b) dependent variables y3 [mm] and theta3
-[deg] from ``/wing/target``; (c) IK joint targets ``/joints/target`` [deg]; (d) PAM pressures
-``/rig/pressure/*`` [bar absolute]; (e) measured joint angles ``/joints/state`` [deg].
+(a) span command ``/span/command`` [% of max span] (``span_pct`` of spanmorph_msgs/SpanCommand, or
+``data`` of the std_msgs/Float64 that bags of older versions carry); (b) dependent variables y3
+[mm] and theta3 [deg] from ``/wing/target``; (c) IK joint targets ``/joints/target`` [deg]; (d) PAM
+pressures ``/rig/pressure/*`` [bar absolute]; (e) measured joint angles ``/joints/state`` [deg].
 
 Tracking, per joint present in both ``/joints/target`` and ``/joints/state``: the angular
 frequency w is found by a least-squares sine fit to the span command (FFT peak, then refined);
@@ -30,13 +31,15 @@ from scipy.optimize import minimize_scalar
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.sysid import MIN_SAMPLES, SineFit, wrap_phase
 from spanmorph_ros.core.sysid import fit_sine as fit_at
-from spanmorph_ros.recording.errors import UnknownTopicError
+from spanmorph_ros.recording.errors import UnknownTopicError, UnknownTypeError
 from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.ros.topics import JOINTS_STATE, JOINTS_TARGET, RIG_PRESSURE, SPAN_COMMAND, WING_TARGET
 
 PRESSURE_PREFIX = RIG_PRESSURE.split("{")[0]
 REQUIRED = (SPAN_COMMAND, WING_TARGET, JOINTS_TARGET, JOINTS_STATE)
 PA_PER_BAR = 1e5
+SPAN_FIELDS = {"spanmorph_msgs/msg/SpanCommand": "span_pct", "std_msgs/msg/Float64": "data"}
+"""The field holding the span command [%], per type of /span/command (std_msgs/Float64: older bags)."""
 
 
 @dataclass(frozen=True)
@@ -96,8 +99,19 @@ def _window(bag: Bag, options: Fig15Options) -> tuple[int, int]:
     return start, end
 
 
+def span_field(bag: Bag) -> str:
+    """The field of the bag's /span/command messages holding the command [%] (:data:`SPAN_FIELDS`);
+    raises :class:`UnknownTypeError` for any other type."""
+    msgtype = bag.topics[SPAN_COMMAND].msgtype
+    if msgtype not in SPAN_FIELDS:
+        raise UnknownTypeError(f"{bag.path}: {SPAN_COMMAND} carries {msgtype}; Fig 15 reads "
+                               f"{' or '.join(SPAN_FIELDS)}")
+    return SPAN_FIELDS[msgtype]
+
+
 def load_stages(path: str | Path, options: Fig15Options | None = None) -> Stages:
-    """Read the five stages from a bag; raises :class:`UnknownTopicError` naming missing topics."""
+    """Read the five stages from a bag; raises :class:`UnknownTopicError` naming missing topics and
+    :class:`UnknownTypeError` for a /span/command type not in :data:`SPAN_FIELDS`."""
     options = options or Fig15Options()
     with Bag(path) as bag:
         pressure_topics = sorted(t for t in bag.topics if t.startswith(PRESSURE_PREFIX))
@@ -106,6 +120,7 @@ def load_stages(path: str | Path, options: Fig15Options | None = None) -> Stages
         if missing:
             raise UnknownTopicError(f"{bag.path}: Fig 15 needs topics missing from the bag: "
                                     f"{', '.join(missing)}")
+        span = span_field(bag)
         start, end = _window(bag, options)
         raw: dict[str, dict[str, tuple[list[float], list[float]]]] = {}
 
@@ -119,7 +134,7 @@ def load_stages(path: str | Path, options: Fig15Options | None = None) -> Stages
                 continue
             t = (stamp - start) * 1e-9
             if topic == SPAN_COMMAND:
-                put("span", "span", t, msg.data)
+                put("span", "span", t, getattr(msg, span))
             elif topic == WING_TARGET:
                 put("wing", "y3", t, msg.y3)
                 put("wing", "theta3", t, msg.theta3)

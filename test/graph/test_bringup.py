@@ -91,9 +91,12 @@ def test_bringup_records_and_stops_every_child_on_ctrl_c(tmp_path):
                 os.killpg(pid, signal.SIGKILL)
     report = verify(bag)
     assert not report.problems, report.problems
-    counts = {name: info.count for name, info in Bag(bag).topics.items()}
+    with Bag(bag) as recorded:
+        topics = recorded.topics
+    counts = {name: info.count for name, info in topics.items()}
     for topic in wanted:
         assert counts.get(topic, 0) > 50, (topic, sorted(counts.items()))
+    assert topics["/span/command"].msgtype == "spanmorph_msgs/msg/SpanCommand"
 
 
 def test_a_node_that_fails_to_start_fails_the_bringup_and_stops_the_rest():

@@ -23,7 +23,7 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from spanmorph_msgs.msg import RawSample, ValveCommand
+from spanmorph_msgs.msg import RawSample, SpanCommand, ValveCommand
 from std_msgs.msg import Float64
 
 from spanmorph_ros.recording.reader import Bag
@@ -50,6 +50,12 @@ def _valve(k: int) -> ValveCommand:
     return ValveCommand(valve="shoulder", volts=5.0 + k * 1e-3, dac_counts=k % 256)
 
 
+def _span(k: int) -> SpanCommand:
+    msg = SpanCommand(span_pct=float(k))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 20_000_000, 1_000_000_000)
+    return msg
+
+
 def _diag(k: int) -> DiagnosticArray:
     return DiagnosticArray(status=[DiagnosticStatus(name="recorder_test", message=str(k))])
 
@@ -59,7 +65,7 @@ TRAFFIC = [
     ("/joints/state", JointState, 100.0, _joint_state, lambda m: round(m.position[0] * 1e3)),
     ("/rig/raw", RawSample, 100.0, _raw, lambda m: m.seq),
     ("/valve/shoulder/command", ValveCommand, 100.0, _valve, lambda m: round((m.volts - 5.0) * 1e3)),
-    ("/span/command", Float64, 50.0, lambda k: Float64(data=float(k)), lambda m: round(m.data)),
+    ("/span/command", SpanCommand, 50.0, _span, lambda m: round(m.span_pct)),
     ("/diagnostics", DiagnosticArray, 2.0, _diag, lambda m: int(m.status[0].message)),
 ]
 
@@ -215,17 +221,31 @@ def test_signals_close_the_bag_and_sigkill_is_recoverable(node, tmp_path, spawn)
     assert sent == {"/joints/state": 300, "/rig/raw": 300}
 
 
+SPAN = "spanmorph_msgs/msg/SpanCommand"
+
+
+def span_command(types, value: float, stamp: int = 0):
+    """A rosbags spanmorph_msgs/SpanCommand (what span_command publishes), header stamp ``stamp`` [ns]."""
+    header = types.message_class("std_msgs/msg/Header")
+    time_ = types.message_class("builtin_interfaces/msg/Time")
+    return types.message_class(SPAN)(header(time_(*divmod(stamp, 1_000_000_000)), ""), value)
+
+
 def synthetic_bag(path: Path, n: int = 300, seed: int = 1) -> np.ndarray:
-    """/span/command and /wing/span at irregular 2-20 ms intervals; returns the log times [ns]."""
+    """/span/command (SpanCommand, the index as span_pct, stamped at its log time) and /other (Float64)
+    at irregular 2-20 ms intervals; returns the log times [ns]."""
     types = default_types()
     F = types.message_class("std_msgs/msg/Float64")
     intervals = np.random.default_rng(seed).uniform(2e6, 2e7, n)
     stamps = 1_700_000_000_000_000_000 + np.cumsum(intervals).astype(int)
     with BagWriter(path) as w:
-        schema = types.schema("std_msgs/msg/Float64")
-        ids = [w.add_topic(Topic(t, schema)) for t in ("/span/command", "/other")]
+        span = w.add_topic(Topic("/span/command", types.schema(SPAN)))
+        other = w.add_topic(Topic("/other", types.schema("std_msgs/msg/Float64")))
         for i, stamp in enumerate(stamps):
-            w.write(ids[i % 5 == 4], int(stamp), types.serialize(F(float(i)), "std_msgs/msg/Float64"))
+            if i % 5 == 4:
+                w.write(other, int(stamp), types.serialize(F(float(i)), "std_msgs/msg/Float64"))
+            else:
+                w.write(span, int(stamp), types.serialize(span_command(types, float(i), int(stamp)), SPAN))
     return stamps
 
 
@@ -254,10 +274,12 @@ def test_replay_keeps_recorded_timing_and_applies_remap(node, tmp_path, spawn):
     proc = spawn([*CLI, "bag", "play", str(tmp_path / "bag"), "--topics", "/span/command",
                   "--remap", "/span/command:=/replayed", "--wait-subscribers", "10"], "play",
                  stdin=subprocess.DEVNULL)
-    got = collect(node, {"/replayed": Float64, "/other": Float64}, proc,
+    got = collect(node, {"/replayed": SpanCommand, "/other": Float64}, proc,
                   lambda g: len(g["/replayed"]) >= len(on_span))
     assert proc.returncode == 0
-    assert [round(m.data) for _, m in got["/replayed"]] == [i for i in range(len(stamps)) if i % 5 != 4]
+    assert [round(m.span_pct) for _, m in got["/replayed"]] == [i for i in range(len(stamps)) if i % 5 != 4]
+    assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in got["/replayed"]] == \
+        list(on_span)  # the recorded stamps, unchanged
     assert got["/other"] == []
     sent = np.array([t for t, _ in got["/replayed"]])
     p99 = np.percentile(np.abs(np.diff(sent) - np.diff(on_span)), 99) * 1e-6  # ms
@@ -272,7 +294,7 @@ def test_replay_publishes_clock_at_rate(node, tmp_path, spawn):
     proc = spawn([*CLI, "bag", "play", str(tmp_path / "bag"), "--rate", "2", "--clock", "50",
                   "--topics", "/span/command", "--wait-subscribers", "10"], "play",
                  stdin=subprocess.DEVNULL)
-    got = collect(node, {"/clock": Clock, "/span/command": Float64}, proc,
+    got = collect(node, {"/clock": Clock, "/span/command": SpanCommand}, proc,
                   lambda g: len(g["/span/command"]) >= 120)
     assert proc.returncode == 0
     ticks = np.array([m.clock.sec * 1_000_000_000 + m.clock.nanosec for _, m in got["/clock"]])
@@ -286,14 +308,14 @@ def test_replay_publishes_clock_at_rate(node, tmp_path, spawn):
     (["--remap", "/nope:=/x"], "not in the bag: /nope"),
     (["--start-offset", "100"], "--start-offset 100 s is beyond the end of the bag (0.450 s long)"),
     (["--remap", "/span/command:=/x", "/text:=/x"],
-     "/x would carry two types (std_msgs/msg/Float64, std_msgs/msg/String)"),
+     "/x would carry two types (spanmorph_msgs/msg/SpanCommand, std_msgs/msg/String)"),
 ], ids=["topic-unknown", "remap-source-unknown", "start-offset-beyond-end", "two-types-one-name"])
 def test_replay_refuses_what_it_cannot_play_as_asked(tmp_path, extra, message):
     types = default_types()
     with BagWriter(tmp_path / "bag") as w:
-        for topic, typ, msg in (("/span/command", "std_msgs/msg/Float64", types.message_class(
-                "std_msgs/msg/Float64")(1.0)), ("/text", "std_msgs/msg/String",
-                                               types.message_class("std_msgs/msg/String")("hi"))):
+        text = types.message_class("std_msgs/msg/String")("hi")
+        for topic, typ, msg in (("/span/command", SPAN, span_command(types, 1.0)),
+                                ("/text", "std_msgs/msg/String", text)):
             topic_id = w.add_topic(Topic(topic, types.schema(typ)))
             for i in range(10):
                 w.write(topic_id, 1_700_000_000_000_000_000 + i * 50_000_000, types.serialize(msg, typ))
@@ -342,7 +364,7 @@ def test_space_pauses_and_resumes_on_a_terminal(node, tmp_path, spawn):
         return n >= 160
 
     try:
-        got = collect(node, {"/span/command": Float64}, proc, until)
+        got = collect(node, {"/span/command": SpanCommand}, proc, until)
     finally:
         os.close(master)
     assert proc.returncode == 0 and len(pressed) == 2

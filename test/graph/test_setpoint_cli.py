@@ -12,7 +12,7 @@ from collections.abc import Callable
 import pytest
 import rclpy
 from rclpy.node import Node
-from std_msgs.msg import Float64
+from spanmorph_msgs.msg import SpanCommand
 
 from spanmorph_ros.cli import main
 from spanmorph_ros.graph import NodeSpec, Supervisor
@@ -106,7 +106,8 @@ def test_value_and_profile_switch_reach_span_command(span_command):
     try:
         node = Node("cli_probe")
         commands: list[float] = []
-        sub = node.create_subscription(Float64, "/span/command", lambda m: commands.append(m.data), 100)
+        sub = node.create_subscription(SpanCommand, "/span/command",
+                                       lambda m: commands.append(m.span_pct), 100)
 
         def spin_until(done: Callable[[], bool], timeout: float = 10.0) -> None:
             deadline = time.monotonic() + timeout

@@ -20,6 +20,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from spanmorph_msgs.msg import SpanCommand as SpanCommandMsg
 from spanmorph_msgs.msg import WingTarget
 from std_msgs.msg import Float64
 
@@ -93,13 +94,13 @@ def params(**values: object) -> list[Parameter]:
 def test_span_command_refuses_bad_setpoints_and_keeps_the_last_good(ros):
     node = SpanCommand(parameter_overrides=params(max_extension_rate=1000.0, max_retraction_rate=1000.0))
     probe = Probe(node)
-    commands = probe.listen(Float64, "/span/command")
+    commands = probe.listen(SpanCommandMsg, "/span/command")
     setpoint = probe.publisher(Float64, "/span/setpoint")
     probe.connect()
     for good, bad, why in [(40.0, math.nan, "not a finite number"), (45.0, math.inf, "not a finite number"),
                            (55.0, 90.0, "outside the operating domain"), (60.0, 10.0, "outside the")]:
         setpoint.publish(Float64(data=good))
-        probe.spin_until(lambda g=good: bool(commands) and commands[-1].data == g)
+        probe.spin_until(lambda g=good: bool(commands) and commands[-1].span_pct == g)
         assert (node.get_parameter("profile.kind").value, node.get_parameter("profile.offset").value) == \
             ("hold", good)
         probe.diags.clear()
@@ -108,12 +109,12 @@ def test_span_command_refuses_bad_setpoints_and_keeps_the_last_good(ros):
         assert "refused" in message
         count = len(commands)
         probe.spin_until(lambda c=count: len(commands) >= c + 5)
-        assert {m.data for m in commands[count:]} == {good}
+        assert {m.span_pct for m in commands[count:]} == {good}
         assert node.get_parameter("profile.offset").value == good
     assert node.set_parameters(params(**{"span_map.out_of_domain": "clamp"}))[0].successful
     setpoint.publish(Float64(data=90.0))  # now saturated to the domain instead of refused
     probe.wait_diag("span_command: setpoint", WARN, "saturated to the domain")
-    probe.spin_until(lambda: commands[-1].data == 75.0)
+    probe.spin_until(lambda: commands[-1].span_pct == 75.0)
     node.destroy_node()
 
 
@@ -122,7 +123,7 @@ def test_rate_limits_profile_switch_and_rejection_on_the_sim_clock(ros):
     node = SpanCommand(parameter_overrides=params(use_sim_time=True, publish_rate=50.0,
                                                   max_extension_rate=10.0, max_retraction_rate=30.0))
     probe = Probe(node)
-    commands = probe.listen(Float64, "/span/command")
+    commands = probe.listen(SpanCommandMsg, "/span/command")
     clock = probe.publisher(Clock, "/clock")
     setpoint = probe.publisher(Float64, "/span/setpoint")
     probe.connect()
@@ -133,7 +134,9 @@ def test_rate_limits_profile_switch_and_rejection_on_the_sim_clock(ros):
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(now[0], 1_000_000_000)
         clock.publish(msg)
-        return probe.next_message("/span/command").data
+        command = probe.next_message("/span/command")
+        assert (command.header.stamp.sec, command.header.stamp.nanosec) == divmod(now[0], 1_000_000_000)
+        return command.span_pct
 
     assert tick() == 50.0  # the default hold at 50 %
 
@@ -141,11 +144,11 @@ def test_rate_limits_profile_switch_and_rejection_on_the_sim_clock(ros):
         setpoint.publish(Float64(data=value))
         probe.spin_until(lambda: node.get_parameter("profile.offset").value == value)
         values = [tick() for _ in range(count)]
-        return [b - a for a, b in zip([commands[-count - 1].data, *values], values, strict=False)]
+        return [b - a for a, b in zip([commands[-count - 1].span_pct, *values], values, strict=False)]
 
     up = steps_to(60.0, 55)  # +10 % at 10 %/s, 0.02 s ticks: 50 steps of 0.2 %
     assert up[:50] == pytest.approx([0.2] * 50, abs=1e-9) and up[50:] == [0.0] * 5
-    assert commands[-1].data == 60.0
+    assert commands[-1].span_pct == 60.0
     down = steps_to(30.0, 55)  # -30 % at 30 %/s: 50 steps of 0.6 %
     assert down[:50] == pytest.approx([-0.6] * 50, abs=1e-9) and down[50:] == [0.0] * 5
 
@@ -173,7 +176,7 @@ def test_span_command_plays_a_packaged_csv_profile_by_relative_name(ros):
     node = SpanCommand(parameter_overrides=params(**{"use_sim_time": True, "profile.kind": "csv",
                                                      "profile.csv": name, "profile.loop": True}))
     probe = Probe(node)
-    probe.listen(Float64, "/span/command")
+    probe.listen(SpanCommandMsg, "/span/command")
     clock = probe.publisher(Clock, "/clock")
     probe.connect()
     table = make_profile(ProfileParams(kind="csv", csv=name, loop=True), [CONFIG_DIR]).table
@@ -182,7 +185,7 @@ def test_span_command_plays_a_packaged_csv_profile_by_relative_name(ros):
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(k * TICK_NS, 1_000_000_000)
         clock.publish(msg)
-        values.append(probe.next_message("/span/command").data)
+        values.append(probe.next_message("/span/command").span_pct)
     # the table stays inside the default rate limits, so the command is the table itself
     assert values == pytest.approx([table.at(k * 0.02, loop=True) for k in range(750)], abs=1e-9)
     assert (min(values), max(values)) == (25.0, 75.0)
@@ -193,12 +196,21 @@ def test_avian_mapping_numbers_flags_and_refusals(ros):
     node = AvianMapping()
     probe = Probe(node)
     targets = probe.listen(WingTarget, "/wing/target")
-    command = probe.publisher(Float64, "/span/command")
+    command = probe.publisher(SpanCommandMsg, "/span/command")
     probe.connect()
+    sent = [0]
+
+    def publish(span: float) -> None:
+        sent[0] += 1
+        msg = SpanCommandMsg(span_pct=span)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + sent[0], 7
+        command.publish(msg)
 
     def mapped(span: float) -> WingTarget:
-        command.publish(Float64(data=span))
-        return probe.next_message("/wing/target")
+        publish(span)
+        target = probe.next_message("/wing/target")
+        assert (target.header.stamp.sec, target.header.stamp.nanosec) == (100 + sent[0], 7)  # the command's
+        return target
 
     t = mapped(50.0)
     assert (t.span_pct, t.x3) == (50.0, pytest.approx(0.350, abs=1e-12))
@@ -215,7 +227,7 @@ def test_avian_mapping_numbers_flags_and_refusals(ros):
 
     for bad, why in [(math.nan, "not a finite number"), (80.0, "outside the operating domain")]:
         count = len(targets)
-        command.publish(Float64(data=bad))
+        publish(bad)
         probe.wait_diag("avian_mapping: mapping", ERROR, why)
         assert mapped(60.0).span_pct == 60.0 and len(targets) == count + 1  # nothing published for bad
     node.destroy_node()

@@ -8,7 +8,7 @@ import pytest
 
 from spanmorph_ros.analysis.fig15 import Fig15Options, fit_sine, load_stages, span_omega, tracking
 from spanmorph_ros.cli import main
-from spanmorph_ros.recording.errors import UnknownTopicError
+from spanmorph_ros.recording.errors import UnknownTopicError, UnknownTypeError
 from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.writer import BagWriter, Topic
 
@@ -33,10 +33,17 @@ def _joints(t: float, values: dict[str, float]) -> bytes:
                 np.zeros(len(values)), np.zeros(0))
 
 
+def _span(t: float, value: float, typename: str) -> bytes:
+    """A /span/command message: spanmorph_msgs/SpanCommand, or a headerless std_msgs scalar (older bags)."""
+    if typename.startswith("std_msgs/"):
+        return _msg(typename, value)
+    return _msg(typename, _header(t), value)
+
+
 def write_fig15_bag(path: Path, seconds: float = 37.7, step_target: bool = False,
-                    skip: tuple[str, ...] = ()) -> Path:
+                    skip: tuple[str, ...] = (), span_type: str = "spanmorph_msgs/msg/SpanCommand") -> Path:
     """50 Hz of every Fig 15 topic; measured = RATIO x target amplitude, lagging by LAG."""
-    names = {"/span/command": "std_msgs/msg/Float64", "/wing/target": "spanmorph_msgs/msg/WingTarget",
+    names = {"/span/command": span_type, "/wing/target": "spanmorph_msgs/msg/WingTarget",
              "/joints/target": "sensor_msgs/msg/JointState", "/joints/state": "sensor_msgs/msg/JointState",
              "/rig/pressure/shoulder_A": "sensor_msgs/msg/FluidPressure",
              "/rig/pressure/shoulder_B": "sensor_msgs/msg/FluidPressure"}
@@ -51,7 +58,7 @@ def write_fig15_bag(path: Path, seconds: float = 37.7, step_target: bool = False
             t = k / 50
             stamp = T0 + round(t * 1e9)
             s = math.sin(W * t)
-            put("/span/command", stamp, _msg("std_msgs/msg/Float64", 50 + 20 * s))
+            put("/span/command", stamp, _span(t, 50 + 20 * s, span_type))
             put("/wing/target", stamp + 1, _msg("spanmorph_msgs/msg/WingTarget", _header(t), 50 + 20 * s,
                                                 0.35 + 0.14 * s, 0.13 - 0.01 * s * s, 1.5 - 0.3 * s,
                                                 "coupled_xy", True, False))
@@ -98,6 +105,24 @@ def test_non_sine_target_falls_back_to_std_ratio(tmp_path):
     (row,) = tracking(stages, span_omega(stages))
     assert row.method == "std ratio" and math.isnan(row.phase_lag)
     assert row.amplitude_ratio == pytest.approx(RATIO, rel=0.05)
+
+
+def test_bags_of_older_versions_with_float64_span_commands_read_the_same(tmp_path):
+    new = load_stages(write_fig15_bag(tmp_path / "new", seconds=5.0))
+    old = load_stages(write_fig15_bag(tmp_path / "old", seconds=5.0, span_type="std_msgs/msg/Float64"))
+    (t_new, v_new), (t_old, v_old) = new.span.signals["span"], old.span.signals["span"]
+    assert len(v_new) == 250 and np.array_equal(t_new, t_old) and np.array_equal(v_new, v_old)
+    assert v_new == pytest.approx(50 + 20 * np.sin(W * t_new), abs=1e-9)
+
+
+def test_a_span_command_of_another_type_is_refused_in_one_line(tmp_path, capsys):
+    bag = write_fig15_bag(tmp_path / "b", seconds=1.0, span_type="std_msgs/msg/Float32")
+    with pytest.raises(UnknownTypeError, match="/span/command carries std_msgs/msg/Float32; Fig 15 reads "
+                                               "spanmorph_msgs/msg/SpanCommand or std_msgs/msg/Float64"):
+        load_stages(bag)
+    assert main(["plot", str(bag), "-o", str(tmp_path / "f.png")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "std_msgs/msg/Float32" in err and not (tmp_path / "f.png").exists()
 
 
 def test_window_selects_part_of_the_bag(tmp_path):

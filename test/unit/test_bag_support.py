@@ -39,15 +39,19 @@ def test_pure_recording_modules_do_not_import_ros():
     assert out.stdout.strip() == ""
 
 
-def test_spanmorph_schema_carries_dependencies_and_the_installed_hash():
-    schema = default_types().schema("spanmorph_msgs/msg/RawSample")
+@pytest.mark.parametrize("typename, first_lines", [
+    ("spanmorph_msgs/msg/RawSample", "std_msgs/Header header\nuint64 mcu_time_us\n"),
+    ("spanmorph_msgs/msg/SpanCommand", "std_msgs/Header header\nfloat64 span_pct\n"),  # /span/command
+])
+def test_spanmorph_schema_carries_dependencies_and_the_installed_hash(typename, first_lines):
+    schema = default_types().schema(typename)
     assert schema.encoding == "ros2msg"
-    assert schema.text.startswith("std_msgs/Header header\nuint64 mcu_time_us\n")
+    assert schema.text.startswith(first_lines)
     assert "MSG: std_msgs/Header" in schema.text and "MSG: builtin_interfaces/Time" in schema.text
-    installed = find_msg_file("spanmorph_msgs/msg/RawSample").with_suffix(".json")
+    installed = find_msg_file(typename).with_suffix(".json")
     if installed.is_file():
         hashes = {h["type_name"]: h["hash_string"] for h in json.loads(installed.read_text())["type_hashes"]}
-        assert hashes["spanmorph_msgs/msg/RawSample"] == schema.type_hash
+        assert hashes[typename] == schema.type_hash
 
 
 @pytest.fixture
