@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RawSample.msg"
   "msg/WingTarget.msg"
   "msg/PidState.msg"
+  "msg/SpanCommand.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -4,7 +4,10 @@ Prints each node as it joins the ROS graph, reports any that exit, and on Ctrl-C
 ``--duration``) stops every child within 5 s, leaving no orphans. DDS discovery stays on loopback
 unless ``--discovery-range`` widens it. The graph's options are those of ``launch/rig.launch.py``
 (``--sim-time`` there is ``sim_time:=true``), from one description (``spanmorph_ros.graph``);
-``--sim`` and ``--serial PORT`` are shorthands.
+``--sim`` and ``--serial PORT`` are shorthands. With ``--lockstep`` (README, "Lockstep"),
+``--duration`` counts sim seconds: the valve driver holds the plant there (``sim.end_time``) and
+bringup stops the graph once /clock has reached it and the graph has had ``END_GRACE`` s to
+deliver the last messages (to the recorder).
 
 Every setting is checked before any node starts (``spanmorph_ros.graph.parameters``): a params
 file's unknown node or key, a ``--set`` that names no node or parameter or whose value is not of
@@ -30,6 +33,8 @@ UP_TIMEOUT = 20.0
 """Seconds to wait for every node to join the graph [s]."""
 STOP_TIMEOUT = 5.0
 """Seconds from SIGINT until the nodes still running are SIGKILLed [s]."""
+END_GRACE = 1.0
+"""Lockstep: wall seconds between /clock reaching the end and the stop, for the last messages [s]."""
 MIN_DURATION = 0.1
 """Shortest ``--duration`` [s] (0, negative and non-finite durations are refused)."""
 STARTING_EXIT = "failed: /{name} exited with code {code}"
@@ -71,7 +76,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     backend.add_argument("--serial", action=_Serial, metavar="PORT", default=argparse.SUPPRESS,
                          help="shorthand for --backend serial --port PORT")
     p.add_argument("--duration", type=number(MIN_DURATION, unit="s"), default=None,
-                   help=f"stop after this many seconds once every node is up (at least {MIN_DURATION:g})")
+                   help=f"stop after this many seconds once every node is up (at least {MIN_DURATION:g}); "
+                   "with --lockstep: sim seconds from the start of the simulation")
     p.add_argument("--log-dir", type=pathname, default=None, metavar="DIR",
                    help="write each node's output to DIR/<node>.log")
     p.set_defaults(func=run)
@@ -109,6 +115,39 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
     return missing
 
 
+def wait_sim_time(sup: Supervisor, end: float, reported: set[str]) -> bool:
+    """Spin until /clock reaches ``end`` [s], then END_GRACE s more; False if a node exited first."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    from spanmorph_ros.ros import dds
+
+    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    observer = Node("spanmorph_bringup_clock")
+    sim = 0.0
+
+    def on_clock(msg: Clock) -> None:
+        nonlocal sim
+        sim = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    observer.create_subscription(Clock, "/clock", on_clock, 10)
+    reached: float | None = None
+    try:
+        while reached is None or time.monotonic() - reached < END_GRACE:
+            rclpy.spin_once(observer, timeout_sec=0.1)
+            if report_exits(sup, reported, RUNNING_EXIT):
+                return False
+            if reached is None and sim >= end - 1e-9:
+                reached = time.monotonic()
+                print(f"[bringup] sim time {sim:.3f} s reached; stopping the graph", flush=True)
+        return True
+    finally:
+        observer.destroy_node()
+        rclpy.try_shutdown()
+
+
 def report_exits(sup: Supervisor, reported: set[str], template: str) -> list[str]:
     """Print each child that has exited and is not in ``reported`` yet, once, with its code; return them."""
     exited = [c for c in sup.dead() if c.spec.name not in reported]
@@ -119,13 +158,16 @@ def report_exits(sup: Supervisor, reported: set[str], template: str) -> list[str
 
 
 def graph_for(args: argparse.Namespace) -> Graph:
-    """The graph these options describe.
+    """The graph these options describe (with --lockstep, --duration becomes the driver's sim.end_time).
 
     Raises:
         UsageError: as :class:`~spanmorph_ros.graph.GraphError` says.
     """
+    values = {a.name: getattr(args, a.name) for a in arguments()}
+    if args.lockstep and args.duration is not None:
+        values["set"] = [*values["set"], f"valve_driver:sim.end_time:={args.duration!r}"]
     try:
-        return build_graph({a.name: getattr(args, a.name) for a in arguments()})
+        return build_graph(values)
     except GraphError as exc:
         raise UsageError(str(exc)) from None
 
@@ -155,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
             failed = True
             return 1
         print("[bringup] all nodes up; Ctrl-C stops the graph", flush=True)
+        if args.lockstep and args.duration is not None:
+            return 0 if wait_sim_time(sup, args.duration, reported) else 1
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while t_end is None or time.monotonic() < t_end:
             time.sleep(0.2)

@@ -10,9 +10,11 @@ message must not keep a valve alive.
 The clock rule: ages are measured on one monotonic *age source*, the callable given at
 construction (integer nanoseconds). The nodes give the ROS steady clock (CLOCK_MONOTONIC), and run
 their checks on timers of that clock, whatever ``use_sim_time`` says, so a graph on sim time whose
-/clock stops or never starts still centres its valves. The age source is the seam for a lockstep
-simulation, where the plant advances only when commands arrive: there the plant does not advance
-while it waits, so sim-time ages are the right ones, and such a mode gives its plant time here.
+/clock stops or never starts still centres its valves. In the lockstep simulation (README,
+"Lockstep") the plant advances only when commands arrive, so it does not move while it waits and
+sim-time ages are the right ones: there the nodes record each message fresh *at its header stamp*
+(``fresh(name, at=stamp)``) and their age source is the stamp of the sample in hand, which makes every
+timeout a function of sim time alone, the same on a busy machine as on an idle one.
 
 Times are integer nanoseconds, ages and the timeout seconds. Plain Python: never imports rclpy.
 """
@@ -59,9 +61,9 @@ class Freshness:
     def timeout(self, seconds: float) -> None:
         self._timeout_ns = round(seconds * 1e9)
 
-    def fresh(self, name: str) -> bool:
-        """Record a usable message of ``name`` now; True if its state changed (to FRESH)."""
-        self._last[name] = self.now()
+    def fresh(self, name: str, at: int | None = None) -> bool:
+        """Record a usable message of ``name`` at time ``at`` [ns] (default now); True if it became FRESH."""
+        self._last[name] = self.now() if at is None else at
         changed = self._state[name] is not State.FRESH
         self._state[name] = State.FRESH
         return changed

@@ -147,6 +147,8 @@ def arguments() -> tuple[Argument, ...]:
                  "flag"),
         Argument("rate", "real-time factor of the simulation on sim time [1]", str(DEFAULT_RATE), "number",
                  metavar="R"),
+        Argument("lockstep", "sim time in lockstep (implies sim_time): the plant steps when every PID has "
+                 "answered its latest sample; deterministic, as fast as the graph answers", "false", "flag"),
         Argument("set", "per-node parameter NODE:PARAM:=VALUE, read after every params file, e.g. "
                  "span_command:profile.kind:=sine", kind="list", metavar="NODE:PARAM:=VALUE"),
         Argument("discovery_range", f"{DISCOVERY_ENV} of every node; the default is the environment's, "
@@ -247,8 +249,11 @@ def build_graph(values: Mapping[str, object]) -> Graph:
         raise GraphError(f"port: {v['port']} applies only with backend serial")
     if v["bag"] and not v["record"]:
         raise GraphError(f"bag: {v['bag']} applies only with record")
-    if v["rate"] != DEFAULT_RATE and not v["sim_time"]:
-        raise GraphError(f"rate: {v['rate']:g} applies only with sim_time")
+    if v["lockstep"] and v["backend"] != "sim":
+        raise GraphError(f"lockstep: the simulated plant only; backend {v['backend']} runs on its own clock")
+    if v["rate"] != DEFAULT_RATE and (v["lockstep"] or not v["sim_time"]):
+        raise GraphError(f"rate: {v['rate']:g} applies only with sim_time, without lockstep (it runs as fast "
+                         "as the graph answers)")
     if any(not str(p).strip() for p in v["params"]):
         raise GraphError("params: an empty path is not allowed; give a params file")
     files = tuple(Path(p).resolve() for p in [v["config"] or default_config(), *v["params"]])
@@ -274,10 +279,15 @@ def build_graph(values: Mapping[str, object]) -> Graph:
     out = []
     for node in nodes:
         params = dict(node.params)
-        if v["sim_time"]:
+        if v["sim_time"] or v["lockstep"]:
             params["use_sim_time"] = "true"
             if node.module == "valve_driver":
                 params.update({"sim.publish_clock": "true", "sim.real_time_factor": str(float(v["rate"]))})
+        if v["lockstep"]:
+            if node.module == "valve_driver":
+                params["sim.lockstep"] = "true"
+            elif "lockstep" in NODE_PARAMETERS[node.module].singles:
+                params["lockstep"] = "true"
         params.update({o.param: o.value for o in overrides if o.node == node.name})
         out.append(replace(node, params=params))
     return Graph(tuple(out), files, str(v["discovery_range"]), bag, tuple(notes))

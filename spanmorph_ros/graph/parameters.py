@@ -48,6 +48,7 @@ from spanmorph_ros.core.config import (
     parse_value,
     read_params_file,
 )
+from spanmorph_ros.core.lockstep import LOCKSTEP_DOC
 from spanmorph_ros.ros.topics import ACTIVE_JOINTS
 
 if TYPE_CHECKING:
@@ -139,6 +140,7 @@ _MAPPING = Group("spanmorph_ros.core.mapping:MappingParams", "span_map.")
 _GEOMETRY = Group("spanmorph_ros.core.kinematics:KinematicsParams", "geometry.")
 _DAC = Group("spanmorph_ros.core.dac:DacParams", "dac.")
 _JOINT = Param("joint", str, Spec("the joint this controller drives (read-only)", choices=ACTIVE_JOINTS), "")
+_LOCKSTEP = Param("lockstep", bool, Spec(LOCKSTEP_DOC), False)
 _BACKEND = Param("backend", str, Spec("the rig behind the driver: sim (simulated plant) or serial (the "
                                       "board) (read-only)", choices=tuple(BACKENDS)), "sim")
 
@@ -155,7 +157,7 @@ NODE_PARAMETERS: dict[str, NodeParameters] = {
         "limits": Group("spanmorph_ros.core.profiles:RateLimits"),
         "command": Group("spanmorph_ros.nodes.span_command:SpanCommandParams"),
         "profile": Group("spanmorph_ros.core.profiles:ProfileParams", "profile."),
-    }),
+    }, singles={"lockstep": _LOCKSTEP}),
     "avian_mapping": NodeParameters({"span_map": _MAPPING, "geometry": _GEOMETRY}),
     "inverse_kinematics": NodeParameters({
         "ik": Group("spanmorph_ros.nodes.inverse_kinematics:InverseKinematicsParams"),
@@ -167,7 +169,7 @@ NODE_PARAMETERS: dict[str, NodeParameters] = {
         "dac": _DAC,
         "watchdog": Group("spanmorph_ros.nodes.joint_pid:WatchdogParams", "watchdog_"),
         "geometry": _GEOMETRY,
-    }, singles={"joint": _JOINT}),
+    }, singles={"joint": _JOINT, "lockstep": _LOCKSTEP}),
     "valve_driver": NodeParameters({
         "driver": Group("spanmorph_ros.nodes.valve_driver:DriverParams"),
         "clock": Group("spanmorph_ros.nodes.valve_driver:ClockParams", "sim."),
@@ -177,7 +179,7 @@ NODE_PARAMETERS: dict[str, NodeParameters] = {
         "calibration": Group("spanmorph_ros.core.calibration:PotentiometerParams", "calibration."),
         "filter": Group("spanmorph_ros.core.calibration:FilterParams", "filter."),
         "monitor": Group("spanmorph_ros.nodes.potentiometer_publisher:MonitorParams", "raw_"),
-    }),
+    }, singles={"lockstep": _LOCKSTEP}),
     "recorder": NodeParameters({"options": Group("spanmorph_ros.recording.options:RecordOptions")}),
 }
 """Per node module: the parameters it declares (see the module docstring)."""

@@ -1,6 +1,7 @@
 """avian_mapping: ``/span/command`` -> ``/wing/target`` through the avian span mapping (eqs 18-19).
 
-Each span command (std_msgs/Float64, % of max span) becomes a spanmorph_msgs/WingTarget: the
+Each span command (spanmorph_msgs/SpanCommand, % of max span) becomes a spanmorph_msgs/WingTarget
+with the command's stamp: the
 mapped span, tip target x3, y3 [m] and theta3 [rad] (capped at ``span_map.theta3_max`` in the
 linked IK modes), the IK mode ``geometry.ik_mode``, ``reachable`` (the IK of that mode reaches it
 within the joint limits) and ``clamped`` (the span was saturated to the domain, or theta3 capped).
@@ -17,8 +18,7 @@ import dataclasses
 from typing import Any
 
 from rclpy.node import Node
-from spanmorph_msgs.msg import WingTarget
-from std_msgs.msg import Float64
+from spanmorph_msgs.msg import SpanCommand, WingTarget
 
 from spanmorph_ros.core.kinematics import KinematicsParams
 from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, span_to_joints
@@ -37,22 +37,22 @@ class AvianMapping(Node):
         self._mapping = bind(self, MappingParams, "span_map.")
         self._geometry = bind(self, KinematicsParams, "geometry.")
         self._pub = self.create_publisher(WingTarget, WING_TARGET, PUBLISH_DEPTH)
-        self.create_subscription(Float64, SPAN_COMMAND, self._on_command, 10)
+        self.create_subscription(SpanCommand, SPAN_COMMAND, self._on_command, 10)
 
-    def _on_command(self, msg: Float64) -> None:
+    def _on_command(self, msg: SpanCommand) -> None:
         geometry = dataclasses.replace(self._geometry.value, unreachable="clamp")
         try:
-            target, joints = span_to_joints(msg.data, self._mapping.value, geometry)
+            target, joints = span_to_joints(msg.span_pct, self._mapping.value, geometry)
         except SpanDomainError as exc:
             self.get_logger().error(f"span command refused: {exc}", throttle_duration_sec=1.0)
-            self._health.set("mapping", ERROR, f"refused: {exc}", {"refused_pct": msg.data})
+            self._health.set("mapping", ERROR, f"refused: {exc}", {"refused_pct": msg.span_pct})
             return
         out = WingTarget(span_pct=target.span_pct, x3=target.x3, y3=target.y3, theta3=target.theta3,
                          ik_mode=geometry.ik_mode, reachable=not joints.clamped,
                          clamped=target.clamped or target.theta3_limited)
-        out.header.stamp = self.get_clock().now().to_msg()
+        out.header.stamp = msg.header.stamp
         self._pub.publish(out)
-        values = {"command_pct": msg.data, "span_pct": target.span_pct, "ik_mode": geometry.ik_mode}
+        values = {"command_pct": msg.span_pct, "span_pct": target.span_pct, "ik_mode": geometry.ik_mode}
         if joints.clamped:
             self._health.set("mapping", WARN, f"target unreachable in {geometry.ik_mode}", values)
         elif target.clamped:

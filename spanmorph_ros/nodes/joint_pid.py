@@ -29,6 +29,14 @@ refreshes the watchdog):
 * non-finite feedback (a potentiometer reading outside the ADC range) still runs a PID step,
   which holds the last output (see the core; WARN with the fault count), but does not refresh the
   watchdog: the valve is centred once it lasts ``watchdog_timeout``.
+
+With ``lockstep`` (:mod:`spanmorph_ros.core.lockstep`) every feedback stamped t is answered once,
+with a command stamped t, and with the target of the previous feedback's tick
+(:class:`~spanmorph_ros.core.lockstep.TargetPairing`): the answer waits until that target is in.
+The watchdog then runs on the stamps (inputs fresh at their stamps, aged at the feedback's stamp)
+and has no timer: nothing moves between two samples. A target stale by the stamps is answered
+with the centre at once. A feedback stamp already answered (the driver's start-up handshake) gets
+the same command again.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import rclpy
+from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -49,10 +58,11 @@ from spanmorph_ros.core.config import ConfigError, param
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.core.kinematics import ANGLE_TOL, KinematicsParams
+from spanmorph_ros.core.lockstep import TargetPairing
 from spanmorph_ros.core.pid import Pid, PidParams
 from spanmorph_ros.ros.convert import JointLookupError, MalformedJointState, joint_position, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
-from spanmorph_ros.ros.params import bind
+from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import (
     ACTIVE_JOINTS,
@@ -94,14 +104,21 @@ class JointPid(Node):
                                                   PUBLISH_DEPTH)
         self._state_pub = self.create_publisher(PidState, PID_STATE.format(joint=self.joint), PUBLISH_DEPTH)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._fresh = Freshness((JOINTS_STATE, JOINTS_TARGET), self._watchdog.timeout, self._now)
+        self._lockstep = declare_lockstep(self)
+        self._stamp_now = 0  # lockstep: stamp [ns] of the feedback in hand, the watchdog's age source
+        self._fresh = Freshness((JOINTS_STATE, JOINTS_TARGET), self._watchdog.timeout,
+                                (lambda: self._stamp_now) if self._lockstep else self._now)
         self._target = math.nan  # the latest usable target [rad], clamped to the joint's limits
         self._issue: tuple[str, int] | None = None  # the latest refused or clamped input, steady ns
         self._prev_stamp: int | None = None  # stamp [ns] of the feedback of the last PID step
         self._safe = True  # valve centred by the watchdog (or not yet started)
+        self._pairing = TargetPairing()  # lockstep: targets by stamp
+        self._pending: tuple[JointState, float] | None = None  # lockstep: feedback waiting for its target
+        self._answered: int | None = None  # lockstep: stamp [ns] of the last feedback answered
+        self._last_command: ValveCommand | None = None
         self.create_subscription(JointState, JOINTS_TARGET, self._on_target, 10)
         self.create_subscription(JointState, JOINTS_STATE, self._on_state, 10)
-        self._timer = self.create_timer(1.0 / self._watchdog.rate, self._watchdog_trips, clock=self._steady)
+        self._timer = None if self._lockstep else self._watchdog_timer(self._watchdog.rate)
 
     def _declare_joint(self) -> str:
         choices = ", ".join(ACTIVE_JOINTS)
@@ -121,10 +138,13 @@ class JointPid(Node):
     def _set_dac(self, params: DacParams) -> None:
         self._dac = Dac(params)
 
+    def _watchdog_timer(self, rate: float) -> Any:
+        return self.create_timer(1.0 / rate, self._watchdog_trips, clock=self._steady)
+
     def _set_watchdog(self, params: WatchdogParams) -> None:
-        if params.rate != self._watchdog.rate:
+        if params.rate != self._watchdog.rate and self._timer is not None:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / params.rate, self._watchdog_trips, clock=self._steady)
+            self._timer = self._watchdog_timer(params.rate)
         self._fresh.timeout = params.timeout
         self._watchdog = params
 
@@ -159,6 +179,12 @@ class JointPid(Node):
                        f"deg) beyond its limits [{math.degrees(lo):g}, {math.degrees(hi):g}] deg: clamped to "
                        f"{math.degrees(clamped):g} deg")
             target = clamped
+        if self._lockstep:
+            stamp = stamp_ns(msg.header.stamp)
+            self._pairing.add(stamp, target)
+            self._fresh.fresh(JOINTS_TARGET, at=stamp)
+            self._answer_pending()
+            return
         self._target = target
         self._fresh.fresh(JOINTS_TARGET)
 
@@ -166,9 +192,39 @@ class JointPid(Node):
         measurement = self._read(JOINTS_STATE, msg)
         if measurement is None:
             return
+        if self._lockstep:
+            if stamp_ns(msg.header.stamp) == self._answered and self._last_command is not None:
+                self._command_pub.publish(self._last_command)
+                return
+            self._pending = (msg, measurement)
+            self._answer_pending()
+            return
         if math.isfinite(measurement):
             self._fresh.fresh(JOINTS_STATE)
-        if self._watchdog_trips():
+        self._control(msg, measurement)
+
+    def _answer_pending(self) -> None:
+        """Lockstep: answer the waiting feedback once its target is in, or at once if targets went stale."""
+        if self._pending is None:
+            return
+        msg, measurement = self._pending
+        stamp = stamp_ns(msg.header.stamp)
+        self._stamp_now = stamp
+        target = self._pairing.pick(stamp if self._answered is None else self._answered)
+        if target is None:
+            self._fresh.expire()
+            if self._fresh.state(JOINTS_TARGET) is not State.STALE:
+                return  # not in yet: the plant waits for this answer
+        else:
+            self._target = target
+        self._pending, self._answered = None, stamp
+        if math.isfinite(measurement):
+            self._fresh.fresh(JOINTS_STATE, at=stamp)
+        self._control(msg, measurement)
+
+    def _control(self, msg: JointState, measurement: float) -> None:
+        """One PID step on feedback ``msg`` (or the centre, if the watchdog trips) and its outputs."""
+        if self._watchdog_trips(msg.header.stamp):
             return
         stamp = stamp_ns(msg.header.stamp)
         prev, self._prev_stamp = self._prev_stamp, stamp
@@ -179,7 +235,7 @@ class JointPid(Node):
             dt = 0.0
         self._safe = False
         u = self._pid.update(self._target, measurement, dt)
-        self._publish_command(u)
+        self._publish_command(u, msg.header.stamp)
         self._publish_state(msg, measurement)
         if self._pid.state.held:
             self._report(WARN, f"non-finite input, output held ({self._pid.fault_count} held updates): "
@@ -195,8 +251,11 @@ class JointPid(Node):
 
     # --- watchdog -------------------------------------------------------------------------------
 
-    def _watchdog_trips(self) -> bool:
-        """Centre the valve and report if an input is missing or stale; True if so."""
+    def _watchdog_trips(self, feedback_stamp: Time | None = None) -> bool:
+        """Centre the valve and report if an input is missing or stale; True if so.
+
+        ``feedback_stamp``: the stamp of the feedback being answered (None: a check of the timer).
+        """
         self._fresh.expire()
         timeout = self._watchdog.timeout
         problems = []
@@ -215,7 +274,7 @@ class JointPid(Node):
             self._pid.reset()
             self._prev_stamp = None
             self._safe = True
-        self._publish_command(self._pid.params.u_center)
+        self._publish_command(self._pid.params.u_center, feedback_stamp)
         self._report(level, "valve centred: " + "; ".join(problems))
         return True
 
@@ -225,10 +284,13 @@ class JointPid(Node):
         """Steady time [ns]: the watchdog's age source."""
         return self._steady.now().nanoseconds
 
-    def _publish_command(self, volts: float) -> None:
+    def _publish_command(self, volts: float, answers: Time | None = None) -> None:
+        """Send ``volts``; stamped with the feedback it ``answers`` in lockstep, else with the node clock."""
         msg = ValveCommand(valve=self.joint, volts=volts, dac_counts=self._dac.code(volts))
-        msg.header.stamp = self.get_clock().now().to_msg()
+        lockstep = self._lockstep and answers is not None
+        msg.header.stamp = answers if lockstep else self.get_clock().now().to_msg()
         self._command_pub.publish(msg)
+        self._last_command = msg
 
     def _publish_state(self, feedback: JointState, measurement: float) -> None:
         s = self._pid.state

@@ -11,8 +11,11 @@ outside the ADC range, of an uncalibrated joint or a malformed sample (as many c
 names, else refused whole: nothing is published for it); ERROR when no well-formed sample arrived
 for ``raw_timeout``. Sample ages, the rate and the check timer are on the steady clock whatever
 ``use_sim_time`` says (:mod:`spanmorph_ros.core.freshness`), so the ERROR comes within
-``raw_timeout`` + one check period also on sim time without /clock. SPAU pressures are not
-converted here (the valve driver publishes FluidPressure).
+``raw_timeout`` + one check period also on sim time without /clock; with ``lockstep``
+(:mod:`spanmorph_ros.core.lockstep`) they are on sim time: a sample is fresh at its stamp, aged
+on the node clock, since the plant does not move while it waits. A sample that repeats the last
+one (same ``seq`` and stamp: the lockstep driver's start-up handshake) gets the same JointState
+again. SPAU pressures are not converted here (the valve driver publishes FluidPressure).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from spanmorph_ros.core.config import param
 from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.ros.convert import joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
-from spanmorph_ros.ros.params import bind
+from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import ACTIVE_JOINTS, ALL_JOINTS, JOINTS_STATE, PUBLISH_DEPTH, RIG_RAW
 
@@ -72,7 +75,10 @@ class PotentiometerPublisher(Node):
         self._monitor = bind(self, MonitorParams, "raw_", self._set_monitor).value
         self._health = Health(self, hardware_id="potentiometers")
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._fresh = Freshness((RIG_RAW,), self._monitor.timeout, self._now)
+        self._lockstep = declare_lockstep(self)
+        self._fresh = Freshness((RIG_RAW,), self._monitor.timeout,
+                                (lambda: self.get_clock().now().nanoseconds) if self._lockstep else self._now)
+        self._last: tuple[int, int, JointState] | None = None  # (seq, stamp ns, state) of the last sample
         self._arrivals: deque[int] = deque()  # steady ns of the samples in the rate window
         self._epoch: int | None = None  # stamp [ns] of the first sample, the filters' time origin
         self._issue: str | None = None  # the latest reading problem and when it happened
@@ -111,8 +117,11 @@ class PotentiometerPublisher(Node):
             self._note(now, f"malformed sample: {len(msg.joints)} joints, {len(msg.pot_counts)} counts; "
                        "refused")
             return
-        self._fresh.fresh(RIG_RAW)
         stamp = stamp_ns(msg.header.stamp)
+        self._fresh.fresh(RIG_RAW, at=stamp if self._lockstep else None)
+        if self._last is not None and self._last[:2] == (msg.seq, stamp):
+            self._pub.publish(self._last[2])
+            return
         if self._epoch is None:
             self._epoch = stamp
         t = (stamp - self._epoch) * 1e-9  # relative to the first sample: float seconds keep ns
@@ -143,7 +152,9 @@ class PotentiometerPublisher(Node):
             names.append(WRIST)
             positions.append(positions[i])
             velocities.append(velocities[i])
-        self._pub.publish(joint_state(names, positions, velocities, msg.header.stamp))
+        state = joint_state(names, positions, velocities, msg.header.stamp)
+        self._pub.publish(state)
+        self._last = (msg.seq, stamp, state)
 
     def _note(self, now: int, issue: str) -> None:
         self._issue, self._issue_at = issue, now

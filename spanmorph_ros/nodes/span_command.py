@@ -2,10 +2,15 @@
 
 Every 1/``publish_rate`` s on the node clock (so ``use_sim_time`` works) the node evaluates the
 running profile (``profile.*``, see :mod:`spanmorph_ros.core.profiles`), saturates it to the
-``span_map`` domain and publishes it (std_msgs/Float64, % of max span) through the extension and
-retraction rate limiter (``max_extension_rate``, ``max_retraction_rate`` [%/s]). A profile starts
-at the first tick after it is set and the limiter carries the command over, so no change makes the
-command jump.
+``span_map`` domain and publishes it (spanmorph_msgs/SpanCommand, % of max span, stamped with the
+tick's time) through the extension and retraction rate limiter (``max_extension_rate``,
+``max_retraction_rate`` [%/s]). A profile starts at the first tick after it is set and the limiter
+carries the command over, so no change makes the command jump.
+
+With ``lockstep`` (:mod:`spanmorph_ros.core.lockstep`) the node ticks once per /clock message
+instead, at the message's time, and ``publish_rate`` is not used: every step of the simulated
+plant gets one command. A /clock message that repeats the last tick's time (the driver's start-up
+handshake) publishes the same command again.
 
 ``/span/setpoint`` (std_msgs/Float64, %) switches the profile to ``hold`` at that value by setting
 ``profile.kind`` and ``profile.offset``, so the parameters always tell what runs. NaN, inf and
@@ -25,16 +30,19 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
+from spanmorph_msgs.msg import SpanCommand as SpanCommandMsg
 from std_msgs.msg import Float64
 
 from spanmorph_ros.core.config import ConfigError, build, param, to_flat, unflatten
 from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, span_to_tip
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, SpanProfile, make_profile
 from spanmorph_ros.graph import CONFIG_DIR, default_config
+from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
-from spanmorph_ros.ros.params import bind
+from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
-from spanmorph_ros.ros.topics import PUBLISH_DEPTH, SPAN_COMMAND, SPAN_SETPOINT
+from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, SPAN_COMMAND, SPAN_SETPOINT
 
 PROFILE_PREFIX = "profile."
 
@@ -43,7 +51,8 @@ PROFILE_PREFIX = "profile."
 class SpanCommandParams:
     """Node-level parameters of span_command (no prefix)."""
 
-    publish_rate: float = param(50.0, "rate of /span/command on the node clock", unit="Hz", lo=1.0, hi=1000.0)
+    publish_rate: float = param(50.0, "rate of /span/command on the node clock (not used with lockstep: "
+                                "one command per /clock message)", unit="Hz", lo=1.0, hi=1000.0)
 
 
 def config_dir() -> Path:
@@ -73,9 +82,15 @@ class SpanCommand(Node):
         self._started: Time | None = None  # set by the first tick of the profile
         self._last_tick: Time | None = None
         self._limiter = RateLimiter(self._limits.value, self._bounded(self._profile.at(0.0)))
-        self._pub = self.create_publisher(Float64, SPAN_COMMAND, PUBLISH_DEPTH)
+        self._pub = self.create_publisher(SpanCommandMsg, SPAN_COMMAND, PUBLISH_DEPTH)
+        self._last_msg: SpanCommandMsg | None = None
         self.create_subscription(Float64, SPAN_SETPOINT, self._on_setpoint, 10)
-        self._timer = self.create_timer(1.0 / self._params.value.publish_rate, self._tick)
+        self._timer = None
+        if declare_lockstep(self):
+            self.create_subscription(ClockMsg, CLOCK, self._on_clock, 10)
+        else:
+            self._timer = self.create_timer(1.0 / self._params.value.publish_rate,
+                                            lambda: self._tick(self.get_clock().now()))
         self._health.set("setpoint", OK, "no setpoint refused")
 
     def _load(self, params: ProfileParams) -> SpanProfile:
@@ -110,7 +125,8 @@ class SpanCommand(Node):
         self._limiter.limits = limits
 
     def _set_rate(self, params: SpanCommandParams) -> None:
-        self._timer.timer_period_ns = round(1e9 / params.publish_rate)
+        if self._timer is not None:
+            self._timer.timer_period_ns = round(1e9 / params.publish_rate)
 
     def _on_setpoint(self, msg: Float64) -> None:
         kind = self._profile.params.kind
@@ -130,8 +146,15 @@ class SpanCommand(Node):
             self._health.set("setpoint", WARN, f"setpoint {msg.data:g} % saturated to the domain",
                              {"requested_pct": msg.data, "hold_pct": target.span_pct})
 
-    def _tick(self) -> None:
-        now = self.get_clock().now()
+    def _on_clock(self, msg: ClockMsg) -> None:
+        """Lockstep: one tick per /clock message, at its time; a repeated time repeats the command."""
+        if self._last_msg is not None and stamp_ns(msg.clock) == stamp_ns(self._last_msg.header.stamp):
+            self._pub.publish(self._last_msg)
+            return
+        self._tick(Time.from_msg(msg.clock, clock_type=self.get_clock().clock_type))
+
+    def _tick(self, now: Time) -> None:
+        """Evaluate the profile at ``now`` (node clock) and publish the rate-limited command."""
         dt = 0.0 if self._last_tick is None else _seconds(now, self._last_tick)
         if dt < 0.0:
             self.get_logger().warning(f"clock went back by {-dt:.3f} s; restarting the profile")
@@ -142,7 +165,10 @@ class SpanCommand(Node):
         wanted = self._profile.at(_seconds(now, self._started))
         goal = self._bounded(wanted)
         command = self._limiter.step(goal, dt)
-        self._pub.publish(Float64(data=command))
+        out = SpanCommandMsg(span_pct=command)
+        out.header.stamp = now.to_msg()
+        self._pub.publish(out)
+        self._last_msg = out
         values = {"profile": self._profile.params.kind, "profile_pct": wanted, "command_pct": command}
         if goal != wanted:
             self._health.set("command", WARN, "profile saturated at the span domain", values)

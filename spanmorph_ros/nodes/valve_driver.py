@@ -13,7 +13,15 @@ Timing with the sim backend: by default a steady-clock timer steps the plant eve
 (real time) and samples are stamped with the node clock. With ``sim.publish_clock`` the node is
 the clock of the graph: the timer runs every period / ``sim.real_time_factor``, each step
 publishes /clock (sim time = plant time, from 0) and stamps its samples with that time; run every
-node with ``use_sim_time``.
+node with ``use_sim_time``. With ``sim.lockstep`` too (:mod:`spanmorph_ros.core.lockstep`, README
+"Lockstep") there is no schedule: the plant steps as soon as every active joint has answered the
+latest sample (a ValveCommand stamped with the sample's stamp), or once ``sim.lockstep_timeout`` of
+wall time has passed, a stale step (counted, WARN, printed at exit); command ages are then sim time
+(a command is fresh at its stamp), so a PID that stops answering gets its valve centred after
+``command_timeout`` of sim time. The first step is taken on the initial (centre) commands; until it
+has been answered the driver publishes its /clock and sample again every ``HANDSHAKE_PERIOD`` (the
+start-up handshake: nodes that join late see it, and none of it is a stale step). ``sim.end_time``
+stops the stepping at that sim time: the plant holds, /clock stops.
 
 Safety: a valve whose last valid command is older than ``command_timeout`` is centred (5 V)
 with an ERROR diagnostic (published at once), and recovers with the next valid command (refused
@@ -55,8 +63,9 @@ from spanmorph_ros.backends.base import BACKENDS, Backend, BackendStartError, Ho
 from spanmorph_ros.core.calibration import CountsOutOfRange, PressureParams, PressureSensor
 from spanmorph_ros.core.config import ConfigError, iter_specs, param
 from spanmorph_ros.core.freshness import Freshness, State
+from spanmorph_ros.core.lockstep import StepGate
 from spanmorph_ros.core.plant.valve import InvalidCommand
-from spanmorph_ros.ros.convert import ns_stamp
+from spanmorph_ros.ros.convert import ns_stamp, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
@@ -66,6 +75,8 @@ T = TypeVar("T")
 
 STATUS_BACKEND, STATUS_SAMPLING, STATUS_VALVES = "backend", "sampling", "valves"
 """Names of this node's diagnostic statuses (shown as ``<node name>: <status>``)."""
+HANDSHAKE_PERIOD = 0.1
+"""Lockstep: period of the wall-clock check of the step bound, and of the start-up handshake [s]."""
 REFRESH_PERIOD = 1.0
 """Steady-clock period of the diagnostic refresh and of the rate measurement [s]."""
 MAX_CATCH_UP = 10
@@ -97,7 +108,15 @@ class ClockParams:
     real_time_factor: float = param(1.0, "simulated seconds per wall second with publish_clock (the "
                                     "achieved factor is in the sampling diagnostic); at least 0.25: "
                                     "slower, a sample period of wall time nears the safety timeouts, "
-                                    "which run on the steady clock", lo=0.25, hi=100.0)
+                                    "which run on the steady clock; not used in lockstep", lo=0.25, hi=100.0)
+    lockstep: bool = param(False, "with publish_clock: step the plant only when every active joint has "
+                           "answered the latest sample (README, Lockstep); every node then runs with "
+                           "lockstep (read-only)")
+    lockstep_timeout: float = param(1.0, "lockstep: wall time a step waits for the answers, then it steps "
+                                    "on the commands held and counts a stale step", unit="s", lo=0.01,
+                                    hi=600.0)
+    end_time: float = param(0.0, "sim time at which the plant stops stepping and holds (0: never)", unit="s",
+                            lo=0.0, hi=1e7)
 
 
 class ValveDriver(Node):
@@ -105,7 +124,7 @@ class ValveDriver(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("valve_driver", **kwargs)
-        self._read_only = {"sample_rate", "sim.publish_clock"}  # and the backend's (see _declare)
+        self._read_only = {"sample_rate", "sim.publish_clock", "sim.lockstep"}  # and the backend's (_declare)
         backend_name = self._declare_backend()
         self._params = bind(self, DriverParams, "", self._set_driver).value
         self._clock_params = bind(self, ClockParams, "sim.", self._set_clock).value
@@ -117,9 +136,19 @@ class ValveDriver(Node):
         if publish_clock and self._sim is None:
             raise ConfigError("sim.publish_clock", f"needs a simulated backend; backend {backend_name!r} "
                               "runs on the rig's own clock", f"parameters of node {self.get_name()}")
+        if self._clock_params.lockstep and not publish_clock:
+            raise ConfigError("sim.lockstep", "needs sim.publish_clock: the plant's steps are the graph's "
+                              "clock", f"parameters of node {self.get_name()}")
+        self._lockstep = self._clock_params.lockstep
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._sim_ns = 0  # sim time [ns] with publish_clock: the plant time of the latest step
         self._watchdog = Freshness(self.backend.joints, self._params.command_timeout,
-                                   lambda: self._steady.now().nanoseconds)
+                                   (lambda: self._sim_ns) if self._lockstep
+                                   else (lambda: self._steady.now().nanoseconds))
+        self._gate = StepGate(self.backend.joints)
+        self._step_began = 0  # lockstep: steady ns when the current step's sample went out
+        self._end_logged = False
+        self._out: list[tuple[Any, Any]] = []  # (publisher, message) of the latest step: the handshake's
         self._rejected = dict.fromkeys(self.backend.joints, 0)
         self._refusal: dict[str, str | None] = dict.fromkeys(self.backend.joints)  # latest, until a good one
         self._invalid_pressure = 0
@@ -130,7 +159,6 @@ class ValveDriver(Node):
             self.create_publisher(FluidPressure, RIG_PRESSURE.format(muscle=m), PUBLISH_DEPTH)
             for m in self.backend.muscles]
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK, PUBLISH_DEPTH) if publish_clock else None
-        self._sim_ns = 0  # sim time [ns] with publish_clock: the plant time of the latest step
         for joint in self.backend.joints:
             self.create_subscription(ValveCommand, VALVE_COMMAND.format(joint=joint),
                                      lambda msg, j=joint: self._on_command(j, msg), 10)
@@ -196,6 +224,10 @@ class ValveDriver(Node):
     def _start_stepping(self) -> Any:
         """(Re)start the steady timer of the sampling loop (and command check), fresh schedule from now."""
         self._anchor = (self._steady.now().nanoseconds, self._steps)
+        if self._lockstep:
+            if self._steps == 0:
+                self._lockstep_step()
+            return self.create_timer(HANDSHAKE_PERIOD, self._lockstep_check, clock=self._steady)
         if self._sim is not None:
             period = self._sim.period_ns * 1e-9 / self._factor()
             return self.create_timer(period, self._step, clock=self._steady)
@@ -219,12 +251,15 @@ class ValveDriver(Node):
             if first:
                 self._report_valves()
             return
-        changed = self._watchdog.fresh(joint)
+        stamp = stamp_ns(msg.header.stamp)
+        changed = self._watchdog.fresh(joint, at=stamp if self._lockstep else None)
         if self._refusal[joint] is not None:
             self._refusal[joint] = None
             changed = True
         if changed:
             self._report_valves()
+        if self._lockstep and self._gate.answer(joint, stamp):
+            self._lockstep_step()
 
     def _apply(self, joint: str, msg: ValveCommand) -> str | None:
         """Hold ``msg`` on the valve of ``joint``; the reason if it is refused, else None."""
@@ -250,15 +285,59 @@ class ValveDriver(Node):
             due = MAX_CATCH_UP
             self._anchor = (now, self._steps + due)
         for _ in range(due):
-            self._expire()
-            sim.tick()
-            self._steps += 1
-            if self._clock_pub is not None:
-                self._sim_ns += sim.period_ns
-                msg = ClockMsg()
-                msg.clock = ns_stamp(self._sim_ns)
-                self._clock_pub.publish(msg)
-            self._publish_samples()
+            if self._ended():
+                return
+            self._advance()
+
+    def _ended(self) -> bool:
+        """True once the plant is at ``sim.end_time`` (logged once): it steps no more."""
+        end = self._clock_params.end_time
+        if end <= 0.0 or self._sim_ns < round(end * 1e9):
+            return False
+        if not self._end_logged:
+            self._end_logged = True
+            self.get_logger().info(f"sim.end_time {end:g} s reached: the plant holds")
+        return True
+
+    def _advance(self) -> None:
+        """Step the host-timed backend one period: watchdog check, plant step, /clock, samples."""
+        sim = self._sim
+        assert sim is not None
+        self._expire()
+        sim.tick()
+        self._steps += 1
+        self._out = []
+        if self._clock_pub is not None:
+            self._sim_ns += sim.period_ns
+            msg = ClockMsg()
+            msg.clock = ns_stamp(self._sim_ns)
+            self._clock_pub.publish(msg)
+            self._out.append((self._clock_pub, msg))
+        self._publish_samples()
+
+    def _lockstep_step(self) -> None:
+        """Lockstep: take the next step and wait for the answers to its sample."""
+        if self._ended():
+            return
+        self._advance()
+        self._gate.begin(self._sim_ns)
+        self._step_began = self._steady.now().nanoseconds
+
+    def _lockstep_check(self) -> None:
+        """Lockstep, every HANDSHAKE_PERIOD: repeat the first step's output, or take a stale step."""
+        if self._gate.ready or self._ended():
+            return
+        if not self._gate.answered_once:
+            for pub, msg in self._out:
+                pub.publish(msg)
+            return
+        waited = (self._steady.now().nanoseconds - self._step_began) * 1e-9
+        if waited >= self._clock_params.lockstep_timeout:
+            missing = self._gate.stale()
+            self.get_logger().warning(f"stale step at {self._sim_ns * 1e-9:.3f} s: no answer from "
+                                      f"{', '.join(missing)} in {waited:.3f} s ({self._gate.stale_steps} "
+                                      "stale steps)", throttle_duration_sec=1.0)
+            self._lockstep_step()
 
     def _expire(self) -> None:
         """Centre the valves whose last valid command is older than ``command_timeout``; renew the feed."""
@@ -285,6 +364,8 @@ class ValveDriver(Node):
                             muscles=muscles, pressure_counts=s.pressure_counts)
             raw.header.stamp = stamp
             self._raw_pub.publish(raw)
+            if self._lockstep:
+                self._out.append((self._raw_pub, raw))
             for pub, counts in zip(self._pressure_pubs, s.pressure_counts, strict=True):
                 try:
                     pa = self._pressure.pressure(counts)
@@ -294,6 +375,8 @@ class ValveDriver(Node):
                 msg = FluidPressure(fluid_pressure=pa, variance=0.0)
                 msg.header.stamp = stamp
                 pub.publish(msg)
+                if self._lockstep:
+                    self._out.append((pub, msg))
         self._samples += len(samples)
 
     # --- diagnostics ----------------------------------------------------------------------------
@@ -325,13 +408,33 @@ class ValveDriver(Node):
             values["sim_time_s"] = f"{self._sim_ns * 1e-9:.3f}"
             values["real_time_factor"] = f"{(self._sim_ns - sim0) * 1e-9 / wall:.2f}"
             achieved = f", {values['real_time_factor']}x real time (asked {factor:g}x)"
-        if rate == 0.0:
+        if self._lockstep:
+            self._report_lockstep(values)
+        elif rate == 0.0:
             self._health.set(STATUS_SAMPLING, ERROR, f"no samples for {wall:.1f} s", values)
         elif rate < SLOW_FRACTION * expected:
             self._health.set(STATUS_SAMPLING, WARN, f"slow: {rate:.1f} Hz of {expected:g} Hz{achieved}",
                              values)
         else:
             self._health.set(STATUS_SAMPLING, OK, f"{rate:.1f} Hz{achieved}", values)
+
+    def _report_lockstep(self, values: dict[str, object]) -> None:
+        """The sampling status in lockstep: steps, stale steps (WARN), the handshake (WARN)."""
+        gate = self._gate
+        values.update({"lockstep_steps": gate.steps, "stale_steps": gate.stale_steps,
+                       **{f"{j}.stale_steps": n for j, n in gate.missed.items()}})
+        speed = f"{values['real_time_factor']}x real time"
+        if self._ended():
+            self._health.set(STATUS_SAMPLING, OK, f"lockstep: at sim.end_time, holding; {gate.stale_steps} "
+                             "stale steps", values)
+        elif not gate.answered_once:
+            self._health.set(STATUS_SAMPLING, WARN, "lockstep: waiting for the first answers (from "
+                             f"{', '.join(gate.waiting)}); the plant holds", values)
+        elif gate.stale_steps:
+            self._health.set(STATUS_SAMPLING, WARN, f"lockstep: {speed}; {gate.stale_steps} stale steps "
+                             "(not answered within sim.lockstep_timeout)", values)
+        else:
+            self._health.set(STATUS_SAMPLING, OK, f"lockstep: {speed}, 0 stale steps", values)
 
     def _report_valves(self, urgent: bool = False) -> None:
         """Set the valves status; published at once if its level changed or ``urgent`` (a valve centred)."""
@@ -360,7 +463,12 @@ class ValveDriver(Node):
         self._health.set(STATUS_VALVES, level, "; ".join(parts), values, urgent)
 
     def shutdown(self) -> None:
-        """Centre every valve and close the backend (called by the runner)."""
+        """Centre every valve and close the backend (called by the runner); lockstep: print the tally."""
+        if self._lockstep:
+            gate = self._gate
+            missed = ", ".join(f"{j} {n}" for j, n in gate.missed.items())
+            print(f"[valve_driver] lockstep: {gate.steps} steps to sim time {self._sim_ns * 1e-9:.3f} s, "
+                  f"{gate.stale_steps} stale ({missed})", file=sys.stderr, flush=True)
         self.backend.centre()
         self.backend.close()
 

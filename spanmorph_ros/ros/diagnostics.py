@@ -36,7 +36,7 @@ class Health:
         self._node = node
         self._hardware_id = hardware_id
         self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
-        self._statuses: dict[str, DiagnosticStatus] = {}
+        self._statuses: dict[str, tuple[int, str, Mapping[str, Any]]] = {}  # built into messages when sent
         self._levels: dict[str, int] = {}
         self._timer = node.create_timer(period, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -45,10 +45,7 @@ class Health:
         """Set status ``name`` (shown as ``<node>: <name>``); sent now if ``urgent`` or its level changed."""
         full = f"{self._node.get_name()}: {name}"
         old = self._levels.get(full)
-        status = DiagnosticStatus(level=bytes([level]), name=full, message=message,
-                                  hardware_id=self._hardware_id)
-        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in (values or {}).items()]
-        self._statuses[full] = status
+        self._statuses[full] = (level, message, dict(values or {}))
         self._levels[full] = level
         if urgent or old != level:
             self.publish()
@@ -63,5 +60,10 @@ class Health:
             return
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = list(self._statuses.values())
+        msg.status = [self._status(name, *status) for name, status in self._statuses.items()]
         self._pub.publish(msg)
+
+    def _status(self, name: str, level: int, message: str, values: Mapping[str, Any]) -> DiagnosticStatus:
+        status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id=self._hardware_id)
+        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        return status

@@ -31,6 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from spanmorph_ros.core.config import ConfigError, Spec, build, iter_specs, to_flat, unflatten
+from spanmorph_ros.core.lockstep import LOCKSTEP_DOC
 
 T = TypeVar("T")
 
@@ -162,3 +163,9 @@ def bind(node: Node, cls: type[T], prefix: str = "", on_change: Callable[[T], No
          defaults: T | None = None) -> ParamBinding[T]:
     """Declare ``cls``'s parameters on ``node`` and return the live binding (see :class:`ParamBinding`)."""
     return ParamBinding(node, cls, prefix, on_change, defaults)
+
+
+def declare_lockstep(node: Node) -> bool:
+    """Declare the read-only ``lockstep`` flag (see :mod:`spanmorph_ros.core.lockstep`); its value."""
+    desc = ParameterDescriptor(name="lockstep", description=LOCKSTEP_DOC, read_only=True)
+    return bool(node.declare_parameter("lockstep", False, desc).value)

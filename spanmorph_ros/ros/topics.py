@@ -5,7 +5,7 @@ the muscle name ("shoulder_A", ...). All units SI and radians (REP 103).
 """
 
 SPAN_SETPOINT = "/span/setpoint"  # std_msgs/Float64, % of max span, from users / CLI
-SPAN_COMMAND = "/span/command"  # std_msgs/Float64, % of max span, rate-limited, fixed rate
+SPAN_COMMAND = "/span/command"  # spanmorph_msgs/SpanCommand, % of max span, rate-limited, fixed rate
 WING_TARGET = "/wing/target"  # spanmorph_msgs/WingTarget, tip target from eqs 18-19
 WING_MEASURED = "/wing/measured"  # spanmorph_msgs/WingTarget, FK of the measured joint angles
 JOINTS_TARGET = "/joints/target"  # sensor_msgs/JointState, IK output [rad]
