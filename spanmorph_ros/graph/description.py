@@ -251,9 +251,11 @@ def build_graph(values: Mapping[str, object]) -> Graph:
         raise GraphError(f"bag: {v['bag']} applies only with record")
     if v["lockstep"] and v["backend"] != "sim":
         raise GraphError(f"lockstep: the simulated plant only; backend {v['backend']} runs on its own clock")
-    if v["rate"] != DEFAULT_RATE and (v["lockstep"] or not v["sim_time"]):
-        raise GraphError(f"rate: {v['rate']:g} applies only with sim_time, without lockstep (it runs as fast "
-                         "as the graph answers)")
+    if v["rate"] != DEFAULT_RATE and v["lockstep"]:
+        raise GraphError(f"rate: {v['rate']:g} applies only without lockstep (it runs as fast as the graph "
+                         "answers)")
+    if v["rate"] != DEFAULT_RATE and not v["sim_time"]:
+        raise GraphError(f"rate: {v['rate']:g} applies only with sim_time")
     if any(not str(p).strip() for p in v["params"]):
         raise GraphError("params: an empty path is not allowed; give a params file")
     files = tuple(Path(p).resolve() for p in [v["config"] or default_config(), *v["params"]])

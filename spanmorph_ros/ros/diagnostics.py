@@ -64,6 +64,7 @@ class Health:
         self._pub.publish(msg)
 
     def _status(self, name: str, level: int, message: str, values: Mapping[str, Any]) -> DiagnosticStatus:
-        status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id=self._hardware_id)
+        status = DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                                  hardware_id=self._hardware_id)
         status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
         return status

@@ -104,6 +104,8 @@ def cases(tmp: Path, gains: list[Path]) -> list[tuple[list[str], dict[str, str]]
         (["--backend", "serial", "--port", "/dev/ttyUSB7"], {"backend": "serial", "port": "/dev/ttyUSB7"}),
         (["--sim", "--record", "--bag", bag], {"record": "true", "bag": bag}),
         (["--sim-time", "--rate", "2.5"], {"sim_time": "true", "rate": "2.5"}),
+        (["--sim", "--lockstep", "--record", "--bag", bag],
+         {"lockstep": "true", "record": "true", "bag": bag}),
         (["--params", str(gains[0]), "--params", str(gains[1])],
          {"params": f"{gains[0]} '{gains[1]}'"}),
         (["--set", "span_command:profile.kind:=sine", "--set", "joint_pid_shoulder:pid.kp:=12.5",
@@ -139,6 +141,16 @@ def test_the_processes_carry_what_the_arguments_ask(tmp_path, gains, monkeypatch
     assert all(v["use_sim_time"] is True for v in timed.values())
     assert timed["valve_driver"] == {"backend": "sim", "use_sim_time": True, "sim.publish_clock": True,
                                      "sim.real_time_factor": 2.5}
+
+    locked = {p.name: p.values for p in launch_side({"lockstep": "true"})[0]}
+    assert all(v["use_sim_time"] is True for v in locked.values())
+    assert locked["valve_driver"] == {"backend": "sim", "use_sim_time": True, "sim.publish_clock": True,
+                                      "sim.real_time_factor": 1.0, "sim.lockstep": True}
+    for name in ("span_command", "joint_pid_shoulder", "joint_pid_elbow", "potentiometer_publisher"):
+        assert locked[name]["lockstep"] is True, name
+    assert "lockstep" not in locked["avian_mapping"] and "lockstep" not in locked["inverse_kinematics"]
+    ended = bringup.graph_for(bringup_args(["--lockstep", "--duration", "12.5"]))
+    assert dict(ended.nodes[0].params)["sim.end_time"] == "12.5"  # --duration counts sim seconds
 
     recorded = launch_side({"record": "true", "bag": str(tmp_path / "bag")})[0]
     assert [p.name for p in recorded] == [*RIG, "recorder"]
@@ -181,6 +193,10 @@ def test_both_refuse_the_same_bad_values(tmp_path, capsys):
         (["--record", "--bag", str(tmp_path / "bag")], {"record": "true", "bag": str(tmp_path / "bag")},
          "already exists"),
         (["--set", "recorder:x:=1"], {"set": "recorder:x:=1"}, "unknown node.*recorder"),  # not recording
+        (["--serial", "/dev/ttyS0", "--lockstep"],
+         {"backend": "serial", "port": "/dev/ttyS0", "lockstep": "true"}, "lockstep: the simulated plant"),
+        (["--lockstep", "--rate", "2"], {"lockstep": "true", "rate": "2"},
+         "rate: 2 applies only without lockstep"),
     ]
     for argv, values, why in bad:
         with pytest.raises(UsageError, match=why):
