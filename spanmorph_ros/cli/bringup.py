@@ -1,13 +1,16 @@
 """``spanmorph bringup``: start the whole rig graph as separate processes, like ``ros2 launch``.
 
-Prints each node as it joins the ROS graph, reports any that exit, and on Ctrl-C (or after
+Prints each node as it joins the ROS graph (the recorder, with ``--record``, before the rig's nodes
+start, so the bag has the run from its first message), reports any that exit, and on Ctrl-C (or after
 ``--duration``) stops every child within 5 s, leaving no orphans. DDS discovery stays on loopback
 unless ``--discovery-range`` widens it. The graph's options are those of ``launch/rig.launch.py``
 (``--sim-time`` there is ``sim_time:=true``), from one description (``spanmorph_ros.graph``);
 ``--sim`` and ``--serial PORT`` are shorthands. With ``--lockstep`` (README, "Lockstep"),
 ``--duration`` counts sim seconds: the valve driver holds the plant there (``sim.end_time``) and
 bringup stops the graph once /clock has reached it and the graph has had ``END_GRACE`` s to
-deliver the last messages (to the recorder).
+deliver the last messages (to the recorder). With ``--record`` too, the plant is held before its
+first step (``sim.lockstep_hold``) until the recorder has subscribed to every topic of the graph,
+plus ``MATCH_GRACE`` s, so the bag holds the run from its first sample.
 
 Every setting is checked before any node starts (``spanmorph_ros.graph.parameters``): a params
 file's unknown node or key, a ``--set`` that names no node or parameter or whose value is not of
@@ -27,12 +30,14 @@ import time
 
 from spanmorph_ros.cli import UsageError, number, pathname
 from spanmorph_ros.graph import DISCOVERY_ENV, Graph, GraphError, Supervisor, build_graph
-from spanmorph_ros.graph.description import Argument, arguments
+from spanmorph_ros.graph.description import RECORDER, Argument, arguments
 
 UP_TIMEOUT = 20.0
 """Seconds to wait for every node to join the graph [s]."""
 STOP_TIMEOUT = 5.0
 """Seconds from SIGINT until the nodes still running are SIGKILLed [s]."""
+MATCH_GRACE = 0.5
+"""Lockstep with --record: wall seconds between the recorder's last subscription and the release [s]."""
 END_GRACE = 1.0
 """Lockstep: wall seconds between /clock reaching the end and the stop, for the last messages [s]."""
 MIN_DURATION = 0.1
@@ -115,6 +120,55 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
     return missing
 
 
+def release_when_recorded(sup: Supervisor, reported: set[str]) -> bool:
+    """Lockstep with --record: once the recorder subscribes to every topic, release the driver's hold.
+
+    False if a node exited or the driver refused; waits at most UP_TIMEOUT for the subscriptions.
+    """
+    import rclpy
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+
+    from spanmorph_ros.recording.options import is_hidden
+    from spanmorph_ros.ros import dds
+
+    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    observer = Node("spanmorph_bringup_release")
+    client = observer.create_client(SetParameters, "/valve_driver/set_parameters")
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < UP_TIMEOUT:
+            rclpy.spin_once(observer, timeout_sec=0.1)
+            if report_exits(sup, reported, RUNNING_EXIT):
+                return False
+            published = [t for t, _ in observer.get_topic_names_and_types() if not is_hidden(t)
+                         and any(i.node_name != RECORDER for i in observer.get_publishers_info_by_topic(t))]
+            recorded = [t for t in published
+                        if any(i.node_name == RECORDER for i in observer.get_subscriptions_info_by_topic(t))]
+            if published and recorded == published:
+                break
+        time.sleep(MATCH_GRACE)
+        release = Parameter("sim.lockstep_hold", value=False).to_parameter_msg()
+        request = SetParameters.Request(parameters=[release])
+        if not client.wait_for_service(timeout_sec=UP_TIMEOUT):
+            print("[bringup] /valve_driver/set_parameters not available", file=sys.stderr, flush=True)
+            return False
+        future = client.call_async(request)
+        rclpy.spin_until_future_complete(observer, future, timeout_sec=UP_TIMEOUT)
+        result = future.result()
+        if result is None or not result.results[0].successful:
+            print(f"[bringup] the valve driver kept its hold: {result}", file=sys.stderr, flush=True)
+            return False
+        print(f"[bringup] recorder subscribed; the plant starts after {time.monotonic() - t0:.1f} s",
+              flush=True)
+        return True
+    finally:
+        observer.destroy_node()
+        rclpy.try_shutdown()
+
+
 def wait_sim_time(sup: Supervisor, end: float, reported: set[str]) -> bool:
     """Spin until /clock reaches ``end`` [s], then END_GRACE s more; False if a node exited first."""
     import rclpy
@@ -166,6 +220,8 @@ def graph_for(args: argparse.Namespace) -> Graph:
     values = {a.name: getattr(args, a.name) for a in arguments()}
     if args.lockstep and args.duration is not None:
         values["set"] = [*values["set"], f"valve_driver:sim.end_time:={args.duration!r}"]
+    if args.lockstep and args.record:
+        values["set"] = ["valve_driver:sim.lockstep_hold:=true", *values["set"]]
     try:
         return build_graph(values)
     except GraphError as exc:
@@ -183,11 +239,16 @@ def run(args: argparse.Namespace) -> int:
     failed = False
     reported: set[str] = set()  # nodes whose exit was already printed
     try:
-        for spec in graph.nodes:
-            sup.start(spec, graph.params_files)
-        if graph.bag is not None:
+        missing = []
+        recorder = [s for s in graph.nodes if s.module == RECORDER]
+        if recorder and graph.bag is not None:  # up before the rig starts: the bag has it all
+            sup.start(recorder[0], graph.params_files)
             print(f"[bringup] recording to {graph.bag.resolve()}", flush=True)
-        missing = wait_up(sup, [s.name for s in graph.nodes], UP_TIMEOUT, reported)
+            missing += wait_up(sup, [recorder[0].name], UP_TIMEOUT, reported)
+        rig = [s for s in graph.nodes if s.module != RECORDER]
+        for spec in rig:
+            sup.start(spec, graph.params_files)
+        missing += wait_up(sup, [s.name for s in rig], UP_TIMEOUT, reported)
         report_exits(sup, reported, STARTING_EXIT)
         exited = sorted(reported)
         if missing or exited:
@@ -197,6 +258,8 @@ def run(args: argparse.Namespace) -> int:
             failed = True
             return 1
         print("[bringup] all nodes up; Ctrl-C stops the graph", flush=True)
+        if args.lockstep and args.record and not release_when_recorded(sup, reported):
+            return 1
         if args.lockstep and args.duration is not None:
             return 0 if wait_sim_time(sup, args.duration, reported) else 1
         t_end = None if args.duration is None else time.monotonic() + args.duration

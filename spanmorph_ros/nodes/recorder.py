@@ -1,8 +1,9 @@
 """Recorder node: writes the serialized messages of selected topics into a rosbag2/MCAP bag.
 
 Subscriptions are raw (the CDR bytes as they arrived are stored verbatim), with the QoS adapted to
-the publishers and a deep queue (``qos_depth``). The graph is polled every ``discovery_period``,
-so topics that appear later are recorded too (a topic is subscribed once it has a publisher).
+the publishers and a deep queue (``qos_depth``). The graph is polled every ``discovery_period`` (on
+the steady clock, also on sim time: a /clock that is held must not stop it), so topics that appear
+later are recorded too (a topic is subscribed once it has a publisher).
 Log time = receive time, publish time = the publisher's source timestamp, sequence = the
 publication sequence number. Every ``flush_period`` the open chunk is closed and handed to the OS,
 which bounds what a SIGKILL loses; ``spanmorph bag recover`` restores the rest.
@@ -34,6 +35,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from spanmorph_ros.core.config import ConfigError
@@ -82,9 +84,10 @@ class Recorder(Node):
         self.health = Health(self, hardware_id=str(self.path))
         self._subs: dict[str, tuple[int, Any]] = {}
         self._skipped: set[str] = set()
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # on sim time too: a held /clock must not stop them
         self._own_timers = [  # not _timers: rclpy's Node keeps its own list under that name
-            self.create_timer(opts.discovery_period, lambda: self._guarded(self._discover)),
-            self.create_timer(opts.flush_period, lambda: self._guarded(self._flush))]
+            self.create_timer(opts.discovery_period, lambda: self._guarded(self._discover), clock=steady),
+            self.create_timer(opts.flush_period, lambda: self._guarded(self._flush), clock=steady)]
         self.get_logger().info(f"recording to {self.path}")
         self._guarded(self._discover)
 

@@ -20,8 +20,9 @@ wall time has passed, a stale step (counted, WARN, printed at exit); command age
 (a command is fresh at its stamp), so a PID that stops answering gets its valve centred after
 ``command_timeout`` of sim time. The first step is taken on the initial (centre) commands; until it
 has been answered the driver publishes its /clock and sample again every ``HANDSHAKE_PERIOD`` (the
-start-up handshake: nodes that join late see it, and none of it is a stale step). ``sim.end_time``
-stops the stepping at that sim time: the plant holds, /clock stops.
+start-up handshake: nodes that join late see it, and none of it is a stale step).
+``sim.lockstep_hold`` holds the plant until it is set false: before its first step, or where it is.
+``sim.end_time`` stops the stepping at that sim time: the plant holds, /clock stops.
 
 Safety: a valve whose last valid command is older than ``command_timeout`` is centred (5 V)
 with an ERROR diagnostic (published at once), and recovers with the next valid command (refused
@@ -115,6 +116,9 @@ class ClockParams:
     lockstep_timeout: float = param(1.0, "lockstep: wall time a step waits for the answers, then it steps "
                                     "on the commands held and counts a stale step", unit="s", lo=0.01,
                                     hi=600.0)
+    lockstep_hold: bool = param(False, "lockstep: hold the plant (before its first step, or where it is) "
+                                "until this is set false at run time; spanmorph bringup --record releases it "
+                                "once the recorder has subscribed")
     end_time: float = param(0.0, "sim time at which the plant stops stepping and holds (0: never)", unit="s",
                             lo=0.0, hi=1e7)
 
@@ -217,6 +221,8 @@ class ValveDriver(Node):
         self._clock_params = params
         self.destroy_timer(self._step_timer)
         self._step_timer = self._start_stepping()
+        if self._lockstep and self._steps and self._gate.ready and not params.lockstep_hold:  # released
+            self._lockstep_step()
 
     def _set_pressure(self, params: PressureParams) -> None:
         self._pressure = PressureSensor("pressure", params)
@@ -225,7 +231,7 @@ class ValveDriver(Node):
         """(Re)start the steady timer of the sampling loop (and command check), fresh schedule from now."""
         self._anchor = (self._steady.now().nanoseconds, self._steps)
         if self._lockstep:
-            if self._steps == 0:
+            if self._steps == 0 and not self._clock_params.lockstep_hold:
                 self._lockstep_step()
             return self.create_timer(HANDSHAKE_PERIOD, self._lockstep_check, clock=self._steady)
         if self._sim is not None:
@@ -258,7 +264,7 @@ class ValveDriver(Node):
             changed = True
         if changed:
             self._report_valves()
-        if self._lockstep and self._gate.answer(joint, stamp):
+        if self._lockstep and self._gate.answer(joint, stamp) and not self._clock_params.lockstep_hold:
             self._lockstep_step()
 
     def _apply(self, joint: str, msg: ValveCommand) -> str | None:
@@ -427,6 +433,8 @@ class ValveDriver(Node):
         if self._ended():
             self._health.set(STATUS_SAMPLING, OK, f"lockstep: at sim.end_time, holding; {gate.stale_steps} "
                              "stale steps", values)
+        elif self._clock_params.lockstep_hold:
+            self._health.set(STATUS_SAMPLING, OK, "lockstep: held (sim.lockstep_hold)", values)
         elif not gate.answered_once:
             self._health.set(STATUS_SAMPLING, WARN, "lockstep: waiting for the first answers (from "
                              f"{', '.join(gate.waiting)}); the plant holds", values)

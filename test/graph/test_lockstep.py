@@ -1,0 +1,76 @@
+"""The lockstep twin is deterministic: the same bring-up gives the same run, idle or under load.
+
+Two runs of ``spanmorph bringup --sim --lockstep --record --duration 6`` (sim seconds; separate
+processes), the sine span profile, one on an idle machine and one with two busy loops beside it
+(``python -c 'while True: pass'`` twice, started and killed by this test by pid). The contract
+(README, "Lockstep"): with no stale step, the recorded joint states are bit-identical sample by
+sample, and so are the valve commands that answered them. Each run covers every sample: the
+driver's tally says 600 steps to sim time 6.000 s, 0 stale.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from spanmorph_ros.recording.reader import Bag
+
+SIM_SECONDS = 6.0
+SAMPLE_RATE = 100  # Hz, the rig YAML's valve_driver sample_rate
+TALLY = re.compile(r"lockstep: (\d+) steps to sim time ([\d.]+) s, (\d+) stale")
+WALL_TIMEOUT = 180.0  # s, generous: the run's length in wall time is what load changes
+
+
+@pytest.fixture()
+def busy_loops() -> Iterator[list[subprocess.Popen]]:
+    """Two busy loops for the test's duration, killed (by pid) whatever happens."""
+    loops = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        yield loops
+    finally:
+        for loop in loops:
+            loop.kill()
+            loop.wait()
+
+
+def _run(tmp: Path, name: str) -> tuple[dict[str, dict[int, tuple[float, ...]]], tuple[int, float, int]]:
+    """One lockstep run: per topic, the recorded values by header stamp [ns]; the driver's tally."""
+    bag, logs = tmp / f"bag_{name}", tmp / f"logs_{name}"
+    cmd = [sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--sim", "--lockstep", "--record",
+           "--bag", str(bag), "--duration", f"{SIM_SECONDS:g}", "--log-dir", str(logs),
+           "--set", "span_command:profile.kind:=sine"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=WALL_TIMEOUT)
+    assert done.returncode == 0, done.stdout + done.stderr
+    tally = TALLY.search((logs / "valve_driver.log").read_text())
+    assert tally, (logs / "valve_driver.log").read_text()[-2000:]
+    values: dict[str, dict[int, tuple[float, ...]]] = {}
+    topics = {"/joints/state": lambda m: tuple(m.position),
+              "/valve/shoulder/command": lambda m: (m.volts,), "/valve/elbow/command": lambda m: (m.volts,)}
+    with Bag(bag) as reader:
+        for topic, _t, msg in reader.decoded(list(topics)):
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            values.setdefault(topic, {}).setdefault(stamp, topics[topic](msg))  # the answer, not a stop's
+    return values, (int(tally[1]), float(tally[2]), int(tally[3]))
+
+
+def test_the_same_run_idle_and_under_two_busy_loops_is_bit_identical(tmp_path, request):
+    idle, idle_tally = _run(tmp_path, "idle")
+    request.getfixturevalue("busy_loops")
+    loaded, loaded_tally = _run(tmp_path, "loaded")
+    steps = round(SIM_SECONDS * SAMPLE_RATE)
+    assert idle_tally == loaded_tally == (steps, SIM_SECONDS, 0)
+    largest = 0.0
+    for topic in ("/joints/state", "/valve/shoulder/command", "/valve/elbow/command"):
+        a, b = idle[topic], loaded[topic]
+        # the recorder is up before the rig starts: both bags hold every sample, 10 ms to 6 s
+        period = 1_000_000_000 // SAMPLE_RATE
+        assert sorted(a) == sorted(b) == list(range(period, steps * period + 1, period)), (topic, len(a), len(b))
+        common = sorted(a)
+        largest = max(largest, max(abs(x - y) for k in common for x, y in zip(a[k], b[k], strict=True)))
+    print(f"largest difference between the idle and the loaded run: {largest!r}")
+    assert largest == 0.0
