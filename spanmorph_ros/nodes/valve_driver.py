@@ -306,7 +306,11 @@ class ValveDriver(Node):
         return True
 
     def _advance(self) -> None:
-        """Step the host-timed backend one period: watchdog check, plant step, /clock, samples."""
+        """Step the host-timed backend one period: watchdog check, plant step, samples, /clock.
+
+        The samples go first: the feedback path (potentiometer_publisher, the PIDs) starts on them
+        while /clock reaches every node; each message carries its stamp, so none waits for /clock.
+        """
         sim = self._sim
         assert sim is not None
         self._expire()
@@ -315,11 +319,12 @@ class ValveDriver(Node):
         self._out = []
         if self._clock_pub is not None:
             self._sim_ns += sim.period_ns
+        self._publish_samples()
+        if self._clock_pub is not None:
             msg = ClockMsg()
             msg.clock = ns_stamp(self._sim_ns)
             self._clock_pub.publish(msg)
             self._out.append((self._clock_pub, msg))
-        self._publish_samples()
 
     def _lockstep_step(self) -> None:
         """Lockstep: take the next step and wait for the answers to its sample."""
