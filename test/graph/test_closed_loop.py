@@ -1,11 +1,15 @@
 """End to end: the whole sim graph as separate processes, closing the loop on the simulated rig.
 
+Tracking runs in lockstep (README, "Lockstep"), judged on sim time (the header stamps), so a busy
+machine only makes it take longer; the watchdog and the run-time retune are wall-clock behaviour
+of the free-running graph.
+
 Tolerances (justified by the rig, not tuned to pass):
 - SPAN_TOL = 1.0 % of span. One potentiometer count is 3.1 mrad (0.18 deg); through the FK that is
   about 0.3 % of span, and the PID limit-cycles by a DAC step (15.7 mV) around the target, which
   moves the measured span by another ~0.3 %. 1 % is about 1.5 x those two together.
-- SETTLE = 8 s. The span command is rate-limited to 20 %/s (1 s for a 20 % step); the joints then
-  settle within ~2 s on the sim (measured: ~1.5 s); the rest is margin for a loaded 2-core machine.
+- SETTLE = 8 s of sim time. The span command is rate-limited to 20 %/s (1 s for a 20 % step); the
+  joints then settle within ~2 s on the sim (measured: ~1.5 s); the rest is margin.
 - 200 ms for the watchdog is the issue's figure (watchdog timeout 100 ms + a 50 Hz check + latency).
 """
 
@@ -25,11 +29,12 @@ from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import PidState, ValveCommand, WingTarget
 from std_msgs.msg import Float64
 
-from spanmorph_ros.graph import Supervisor, default_config, rig_graph
+from spanmorph_ros.graph import Supervisor, build_graph, default_config, rig_graph
 from spanmorph_ros.ros import dds
 
 SPAN_TOL = 1.0
 SETTLE = 8.0
+WALL_TIMEOUT = 120.0  # s: waiting for a lockstep run; load stretches it, and it judges nothing
 CONFIG = default_config()
 ERROR = DiagnosticStatus.ERROR[0]
 
@@ -47,7 +52,7 @@ class Listener:
 
     def __init__(self) -> None:
         self.node = Node("closed_loop_test")
-        self.span: deque[tuple[float, float]] = deque(maxlen=2000)
+        self.span: deque[tuple[float, float, float]] = deque(maxlen=2000)  # (rx, stamp [s], span %)
         self.valves: dict[str, deque[tuple[float, float, float]]] = {j: deque(maxlen=2000)
                                                                       for j in ("shoulder", "elbow")}
         self.state_t = 0.0  # receive time of the latest /joints/state
@@ -55,8 +60,8 @@ class Listener:
         self.pid: deque[tuple[float, float, float]] = deque(maxlen=4000)
         self.statuses: deque[tuple[float, str, int, str]] = deque(maxlen=4000)  # (rx, name, level, message)
         n = self.node
-        n.create_subscription(WingTarget, "/wing/measured",
-                              lambda m: self.span.append((time.monotonic(), m.span_pct)), 50)
+        n.create_subscription(WingTarget, "/wing/measured", lambda m: self.span.append(
+            (time.monotonic(), _seconds(m.header.stamp), m.span_pct)), 50)
         n.create_subscription(JointState, "/joints/state", self._state, 50)
         for j in self.valves:
             n.create_subscription(ValveCommand, f"/valve/{j}/command", lambda m, j=j: self.valves[j].append(
@@ -94,17 +99,21 @@ class Listener:
         assert self.spin_until(lambda: self.setpoint.get_subscription_count() > 0, 10.0)
         self.setpoint.publish(Float64(data=value))
 
-    def settled(self, target: float, since: float, window: float = 1.0) -> bool:
-        """True once every measured span in the last ``window`` s is within SPAN_TOL of target."""
-        recent = [s for t, s in self.span if t >= time.monotonic() - window and t >= since]
+    def settled(self, target: float, since: float, window: float = 1.0, sim: bool = False) -> bool:
+        """True once every measured span in the last ``window`` s is within SPAN_TOL of target.
+
+        Times are receive times (``time.monotonic()``), or with ``sim`` the header stamps (sim time).
+        """
+        key = 1 if sim else 0
+        now = self.span[-1][key] if sim and self.span else time.monotonic()
+        recent = [p[2] for p in self.span if p[key] >= now - window and p[key] >= since]
         return len(recent) >= 10 and all(abs(s - target) <= SPAN_TOL for s in recent)
 
 
-@pytest.fixture(scope="module")
-def graph(tmp_path_factory):
-    logs = Path(tmp_path_factory.mktemp("graph_logs"))
+def _start(tmp_path_factory, specs, files, name: str):
+    logs = Path(tmp_path_factory.mktemp(name))
     sup = Supervisor(log_dir=logs)
-    children = {spec.name: sup.start(spec, CONFIG) for spec in rig_graph("sim")}
+    children = {spec.name: sup.start(spec, files) for spec in specs}
     dds.init()
     listener = Listener()
     try:
@@ -116,20 +125,34 @@ def graph(tmp_path_factory):
         sup.stop_all(5.0)
 
 
-def test_measured_span_settles_at_40_then_60(graph):
-    _sup, _children, g = graph
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    """The free-running graph (real time)."""
+    yield from _start(tmp_path_factory, rig_graph("sim"), CONFIG, "graph_logs")
+
+
+@pytest.fixture()
+def lockstep_graph(tmp_path_factory):
+    """The lockstep graph, as ``spanmorph bringup --sim --lockstep`` starts it."""
+    described = build_graph({"lockstep": True})
+    yield from _start(tmp_path_factory, described.nodes, described.params_files, "lockstep_logs")
+
+
+def test_measured_span_settles_at_40_then_60_in_sim_time(lockstep_graph):
+    _sup, _children, g = lockstep_graph
     for target in (40.0, 60.0):
-        t0 = time.monotonic()
+        t0 = g.span[-1][1]  # sim time [s] when the setpoint goes out (the latest measured stamp)
         g.command_span(target)
-        assert g.spin_until(lambda target=target, t0=t0: g.settled(target, t0), SETTLE + 1.0), (
-            f"span did not settle at {target} %: last {[round(s, 2) for _, s in list(g.span)[-10:]]}")
-        assert time.monotonic() - t0 <= SETTLE + 1.0
+        assert g.spin_until(lambda target=target, t0=t0: g.settled(target, t0, sim=True), WALL_TIMEOUT), (
+            f"span did not settle at {target} %: last {[round(p[2], 2) for p in list(g.span)[-10:]]}")
+        assert g.span[-1][1] - t0 <= SETTLE + 1.0
 
 
 def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     sup, children, g = graph
     pot = children["potentiometer_publisher"]
-    g.spin_for(0.5)
+    g.command_span(60.0)
+    assert g.spin_until(lambda: g.settled(60.0, time.monotonic() - 0.5), WALL_TIMEOUT)  # the precondition
     sup.stop(pot)
     try:
         centred = lambda: all(q and q[-1][1] == 5.0 and q[-1][0] > g.state_t for q in g.valves.values())
@@ -143,8 +166,8 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
         # Restart the potentiometer publisher (also if the checks failed, for the next test).
         t_restart = time.monotonic()
         children["potentiometer_publisher"] = sup.start(pot.spec, CONFIG)
-    # Control resumes on its own, with no other restart.
-    assert g.spin_until(lambda: g.settled(60.0, t_restart), SETTLE + 5.0)
+    # Control resumes on its own, with no other restart (how well it tracks is the lockstep test's).
+    assert g.spin_until(lambda: g.settled(60.0, t_restart), WALL_TIMEOUT)
     # The listener takes one callback per spin, so the status may still be queued behind the spans.
     assert g.spin_until(lambda: g.reported("joint_pid_shoulder", t_restart, error=False), 2.0), [
         (round(t - t_restart, 2), level, message) for t, name, level, message in g.statuses
