@@ -13,9 +13,10 @@ A target that is not finite counts as unreachable under ``hold``; under ``clamp`
 published for it (ERROR).
 ``geometry.unreachable`` is not used by this node: the policy decides.
 
-FK: each JointState on ``/joints/state`` (by joint name; without a ``wrist`` entry the linked
-modes take wrist = elbow) gives the measured tip pose and span (x3 / span_map.x_max) on
-``/wing/measured`` (WingTarget with the state's header, reachable true, clamped false).
+FK (while ``/wing/measured`` has a reader): each JointState on ``/joints/state`` (by joint name;
+without a ``wrist`` entry the linked modes take wrist = elbow) gives the measured tip pose and span
+(x3 / span_map.x_max) on ``/wing/measured`` (WingTarget with the state's header, reachable true,
+clamped false).
 
 Parameters: ``unreachable_policy``, ``geometry.*`` (:class:`KinematicsParams`), ``span_map.*``
 (:class:`MappingParams`, for x_max).
@@ -106,6 +107,8 @@ class InverseKinematics(Node):
             self._health.set("ik", OK, "solving", values)
 
     def _on_state(self, msg: JointState) -> None:
+        if not self._measured_pub.get_subscription_count():
+            return  # no reader of /wing/measured: nothing to compute
         geometry = self._geometry.value
         try:
             check_joint_state(msg)

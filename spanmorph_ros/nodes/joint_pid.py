@@ -293,6 +293,8 @@ class JointPid(Node):
         self._last_command = msg
 
     def _publish_state(self, feedback: JointState, measurement: float) -> None:
+        if not self._state_pub.get_subscription_count():
+            return  # no reader (recorder, plot): spare the message
         s = self._pid.state
         msg = PidState(joint=self.joint, setpoint=self._target, measurement=measurement, error=s.error,
                        p_term=s.p, i_term=s.i, d_term=s.d, feedforward=s.feedforward, output=s.output,

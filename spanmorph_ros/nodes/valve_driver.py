@@ -383,6 +383,8 @@ class ValveDriver(Node):
                 except CountsOutOfRange:
                     pa = math.nan
                     self._invalid_pressure += 1
+                if not pub.get_subscription_count():
+                    continue  # no reader: spare the message (a viewer that subscribes gets the next)
                 msg = FluidPressure(fluid_pressure=pa, variance=0.0)
                 msg.header.stamp = stamp
                 pub.publish(msg)
