@@ -7,7 +7,8 @@ Run by ``.ci/colcon.sh`` after ``source install/setup.bash``. Checks, in order:
    (and ``spanmorph``) is an executable ``lib/spanmorph_ros/<exe>`` there, as ``ros2 run`` resolves it;
 2. ``share/spanmorph_ros`` holds the default rig config and the launch file, ``share/spanmorph_msgs``
    the interfaces (``ros2 interface show`` reads them there), and the code comes from the install space;
-3. ``lib/spanmorph_ros/spanmorph bringup --sim --record`` runs the closed loop, every node process
+3. ``lib/spanmorph_ros/spanmorph bringup --sim --lockstep --record`` runs the closed loop (judged
+   on sim time, the header stamps, so a busy machine does not change it), every node process
    runs an install-space executable, and both joints settle on the default 50 % hold within
    :data:`SETTLED_DEG` over the last :data:`SETTLE_WINDOW` s.
 
@@ -27,7 +28,8 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 
 PACKAGE = "spanmorph_ros"
 RUN_SECONDS = 12.0
-"""Length of the closed-loop run [s]: the joints leave their start stops and settle in about 3 s."""
+"""Length of the closed-loop run [sim s, lockstep]: the joints leave their start stops and settle in
+about 3 s."""
 SETTLE_WINDOW = 2.0
 """The final window whose joint errors are checked [s]."""
 SETTLED_DEG = 2.0
@@ -95,8 +97,8 @@ def run_closed_loop(prefix: Path, bag: Path) -> None:
     from spanmorph_ros import graph
     from spanmorph_ros.recording.reader import Bag
 
-    cmd = [str(prefix / "lib" / PACKAGE / "spanmorph"), "bringup", "--sim", "--record", "--bag", str(bag),
-           "--duration", str(RUN_SECONDS)]
+    cmd = [str(prefix / "lib" / PACKAGE / "spanmorph"), "bringup", "--sim", "--lockstep", "--record",
+           "--bag", str(bag), "--duration", str(RUN_SECONDS)]
     print("colcon check: " + " ".join(cmd), flush=True)
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -118,11 +120,12 @@ def run_closed_loop(prefix: Path, bag: Path) -> None:
     target: dict[str, list[tuple[int, float]]] = {}
     state: dict[str, list[tuple[int, float]]] = {}
     with Bag(bag) as b:
-        t_end = b.end
-        for topic, stamp, msg in b.decoded(["/joints/target", "/joints/state"]):
+        for topic, _log_time, msg in b.decoded(["/joints/target", "/joints/state"]):
             into = target if topic == "/joints/target" else state
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec  # sim time
             for name, pos in zip(msg.name, msg.position, strict=True):
                 into.setdefault(name, []).append((stamp, pos))
+    t_end = max(t for series in state.values() for t, _ in series)
     window = t_end - round(SETTLE_WINDOW * 1e9)
     for joint in ("shoulder", "elbow"):
         goal = [p for t, p in target.get(joint, []) if t >= window]
