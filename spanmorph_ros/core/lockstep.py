@@ -1,12 +1,12 @@
 """Lockstep simulation: the plant steps only when the graph has answered its latest sample.
 
-The contract (README, "Lockstep"): valve_driver (``sim.lockstep``) publishes /clock t_k and the
-sample of step k, stamped t_k. Every node runs on sim time. span_command ticks once per /clock
-message, so the span command, the wing target and the joint target of tick k all carry the stamp
-t_k. Each joint_pid answers the feedback stamped t_k with a ValveCommand stamped t_k, computed with
-the target of the previous feedback's tick (:class:`TargetPairing`: chosen by stamps alone, so the
-target chain and the feedback path may race without changing the answer). The driver holds the
-plant at t_k until every active joint has answered (:class:`StepGate`), or until
+The contract (README, "Lockstep"): valve_driver (``sim.lockstep``) publishes the sample of step
+k, stamped t_k (and /clock, every ``sim.lockstep_clock_period``). Every node runs on sim time.
+span_command ticks once per sample, so the span command, the wing target and the joint target of
+tick k all carry the stamp t_k. Each joint_pid answers the feedback stamped t_k with a ValveCommand
+stamped t_k, computed with the target of the previous feedback's tick (:class:`TargetPairing`:
+chosen by stamps alone, so the target chain and the feedback path may race without changing the
+answer). The driver holds the plant at t_k until every active joint has answered (:class:`StepGate`), or until
 ``sim.lockstep_timeout`` of wall time has passed: it then steps on the commands it holds, and counts
 a *stale step*. With no stale step, a run is a function of its parameters alone: the same on a busy
 machine as on an idle one.

@@ -7,10 +7,10 @@ tick's time) through the extension and retraction rate limiter (``max_extension_
 ``max_retraction_rate`` [%/s]). A profile starts at the first tick after it is set and the limiter
 carries the command over, so no change makes the command jump.
 
-With ``lockstep`` (:mod:`spanmorph_ros.core.lockstep`) the node ticks once per /clock message
-instead, at the message's time, and ``publish_rate`` is not used: every step of the simulated
-plant gets one command. A /clock message that repeats the last tick's time (the driver's start-up
-handshake) publishes the same command again.
+With ``lockstep`` (:mod:`spanmorph_ros.core.lockstep`) the node ticks once per plant sample
+instead (/rig/raw), at the sample's stamp, and ``publish_rate`` is not used: every step of the
+simulated plant gets one command. A sample that repeats the last tick's stamp (the driver's
+start-up handshake) publishes the same command again.
 
 ``/span/setpoint`` (std_msgs/Float64, %) switches the profile to ``hold`` at that value by setting
 ``profile.kind`` and ``profile.offset``, so the parameters always tell what runs. NaN, inf and
@@ -30,7 +30,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
-from rosgraph_msgs.msg import Clock as ClockMsg
+from spanmorph_msgs.msg import RawSample
 from spanmorph_msgs.msg import SpanCommand as SpanCommandMsg
 from std_msgs.msg import Float64
 
@@ -42,7 +42,7 @@ from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
-from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, SPAN_COMMAND, SPAN_SETPOINT
+from spanmorph_ros.ros.topics import PUBLISH_DEPTH, RIG_RAW, SPAN_COMMAND, SPAN_SETPOINT
 
 PROFILE_PREFIX = "profile."
 
@@ -87,7 +87,7 @@ class SpanCommand(Node):
         self.create_subscription(Float64, SPAN_SETPOINT, self._on_setpoint, 10)
         self._timer = None
         if declare_lockstep(self):
-            self.create_subscription(ClockMsg, CLOCK, self._on_clock, 10)
+            self.create_subscription(RawSample, RIG_RAW, self._on_sample, 10)
         else:
             self._timer = self.create_timer(1.0 / self._params.value.publish_rate,
                                             lambda: self._tick(self.get_clock().now()))
@@ -146,12 +146,13 @@ class SpanCommand(Node):
             self._health.set("setpoint", WARN, f"setpoint {msg.data:g} % saturated to the domain",
                              {"requested_pct": msg.data, "hold_pct": target.span_pct})
 
-    def _on_clock(self, msg: ClockMsg) -> None:
-        """Lockstep: one tick per /clock message, at its time; a repeated time repeats the command."""
-        if self._last_msg is not None and stamp_ns(msg.clock) == stamp_ns(self._last_msg.header.stamp):
+    def _on_sample(self, msg: RawSample) -> None:
+        """Lockstep: one tick per plant sample, at its stamp; a repeated stamp repeats the command."""
+        stamp = msg.header.stamp
+        if self._last_msg is not None and stamp_ns(stamp) == stamp_ns(self._last_msg.header.stamp):
             self._pub.publish(self._last_msg)
             return
-        self._tick(Time.from_msg(msg.clock, clock_type=self.get_clock().clock_type))
+        self._tick(Time.from_msg(stamp, clock_type=self.get_clock().clock_type))
 
     def _tick(self, now: Time) -> None:
         """Evaluate the profile at ``now`` (node clock) and publish the rate-limited command."""

@@ -22,6 +22,8 @@ wall time has passed, a stale step (counted, WARN, printed at exit); command age
 has been answered the driver publishes its /clock and sample again every ``HANDSHAKE_PERIOD`` (the
 start-up handshake: nodes that join late see it, and none of it is a stale step).
 ``sim.lockstep_hold`` holds the plant until it is set false: before its first step, or where it is.
+In lockstep /clock goes out every ``sim.lockstep_clock_period`` of sim time (and at the first and
+the last step): the nodes take their timing from the stamps, and each /clock wakes every node.
 ``sim.end_time`` stops the stepping at that sim time: the plant holds, /clock stops.
 
 Safety: a valve whose last valid command is older than ``command_timeout`` is centred (5 V)
@@ -119,6 +121,10 @@ class ClockParams:
     lockstep_hold: bool = param(False, "lockstep: hold the plant (before its first step, or where it is) "
                                 "until this is set false at run time; spanmorph bringup --record releases it "
                                 "once the recorder has subscribed")
+    lockstep_clock_period: float = param(0.05, "lockstep: /clock is published every this much sim time "
+                                         "(and at the first and the last step); the graph's timing comes "
+                                         "from the message stamps, and each /clock wakes every node",
+                                         unit="s", lo=0.0, hi=10.0)
     end_time: float = param(0.0, "sim time at which the plant stops stepping and holds (0: never)", unit="s",
                             lo=0.0, hi=1e7)
 
@@ -320,11 +326,18 @@ class ValveDriver(Node):
         if self._clock_pub is not None:
             self._sim_ns += sim.period_ns
         self._publish_samples()
-        if self._clock_pub is not None:
+        if self._clock_pub is not None and self._clock_due():
             msg = ClockMsg()
             msg.clock = ns_stamp(self._sim_ns)
             self._clock_pub.publish(msg)
             self._out.append((self._clock_pub, msg))
+
+    def _clock_due(self) -> bool:
+        """Whether this step publishes /clock: every step, in lockstep every ``sim.lockstep_clock_period``."""
+        period = round(self._clock_params.lockstep_clock_period * 1e9)
+        if not self._lockstep or period == 0 or self._steps == 1 or self._ended():
+            return True
+        return self._sim_ns // period != (self._sim_ns - self._sim.period_ns) // period  # crossed a multiple
 
     def _lockstep_step(self) -> None:
         """Lockstep: take the next step and wait for the answers to its sample."""
