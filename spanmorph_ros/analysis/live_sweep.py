@@ -8,14 +8,27 @@ span_command. It then publishes ``u = offset + amplitude sin(w t)`` [V] on
 :func:`~spanmorph_ros.analysis.sweep.plan` from phase 0 for its settle + analysed cycles, while
 every other valve is held at the 5 V centre; then stops the graph (the recorder closes the bag
 on SIGINT). The bag is analysed by :func:`~spanmorph_ros.analysis.sweep.analyse_bag`.
+``volts`` is the DAC output (the command quantised with the rig YAML's ``dac`` section),
+``dac_counts`` its code. A new graph per joint also restarts the simulated plant from its
+initial state, like the offline sweep's runs.
 
-Timing: real time. Commands are published on a fixed schedule of the node clock and stamped with
-their scheduled time (the stamps are exactly ``dt`` apart, so resampling the bag onto the ``dt``
-grid never picks a neighbouring command because of publication jitter); a command published more
-than ``dt / 2`` after its scheduled time is counted as late. ``volts`` is the DAC output
-(the command quantised with the rig YAML's ``dac`` section), ``dac_counts`` its code.
-A new graph per joint also restarts the simulated plant from its initial state, like the offline
-sweep's runs.
+Timing with the sim backend: lockstep (:mod:`spanmorph_ros.core.lockstep`; the graph's nodes get
+the parameters ``build_graph`` gives with ``lockstep``). This process takes the place of the
+PIDs: it answers every /joints/state sample stamped t with a command on every active valve
+stamped t, and the driver steps the plant only once both are in, so the sweep does not depend on
+the machine's load. The plant's first step (0 to one sample period P, ``sample_rate`` of the
+driver) is taken on the centre, and the driver holds it there until the graph is connected; then
+sweep sample n holds over sim time [P + n dt, P + (n + 1) dt) exactly (``dt`` a multiple of P;
+otherwise from the first step at or after that time), and the driver stops the plant at the end
+of the last one (``sim.end_time``), the joint state at its end recorded. Nothing is late; the
+driver prints its stale steps (answers that did not come within ``sim.lockstep_timeout``, none
+expected) at exit in ``<out>/logs/valve_driver.log``.
+
+Timing with the serial backend (or ``lockstep=False``): real time. Commands are published on a
+fixed schedule of the node clock and stamped with their scheduled time (the stamps are exactly
+``dt`` apart, so resampling the bag onto the ``dt`` grid never picks a neighbouring command because
+of publication jitter); a command published more than ``dt / 2`` after its scheduled time is
+counted as late.
 """
 
 from __future__ import annotations
@@ -25,11 +38,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from spanmorph_ros.analysis.sweep import SweepError, SweepOptions, plan
 from spanmorph_ros.core.config import build, param, read_ros_params
 from spanmorph_ros.core.dac import Dac, DacParams
-from spanmorph_ros.graph import NodeSpec, Supervisor, rig_graph
+from spanmorph_ros.graph import GraphError, NodeSpec, Supervisor, build_graph, rig_graph
 from spanmorph_ros.ros.topics import ACTIVE_JOINTS, JOINTS_STATE, VALVE_COMMAND
 
 CENTRE_V = 5.0
@@ -47,15 +61,17 @@ class LiveSweepError(SweepError):
 class LiveOptions:
     """How the live sweep drives the graph."""
 
-    up_timeout: float = param(20.0, "longest wait for the nodes to start and the topics to connect",
-                              unit="s", lo=1.0, hi=300.0)
+    up_timeout: float = param(20.0, "longest wait for the nodes to start and the topics to connect; in "
+                              "lockstep also for the next sample", unit="s", lo=1.0, hi=300.0)
     stop_timeout: float = param(5.0, "longest wait for the nodes to stop after SIGINT (then SIGKILL)",
                                 unit="s", lo=0.5, hi=60.0)
     connect_margin: float = param(0.5, "extra wait once the topics are matched (the recorder's "
                                   "subscriptions to complete)", unit="s", lo=0.0, hi=10.0)
-    tail: float = param(0.2, "time the graph runs on after the last sweep command (the other valves "
-                        "still held), so that the joint state covers that command's period", unit="s",
+    tail: float = param(0.2, "real time: time the graph runs on after the last sweep command (the other "
+                        "valves still held), so that the joint state covers that command's period", unit="s",
                         lo=0.0, hi=10.0)
+    end_grace: float = param(1.0, "lockstep: wall time the graph runs on once the last joint state is "
+                             "in, for the recorder to receive it", unit="s", lo=0.0, hi=10.0)
     progress_period: float = param(0.5, "period of the progress reports", unit="s", lo=0.02, hi=60.0)
 
 
@@ -68,6 +84,8 @@ class LiveRun:
     samples: int
     late: int
     exit_codes: dict[str, int]
+    lockstep: bool = False
+    """The graph ran in lockstep with the simulated plant."""
 
 
 def schedule(options: SweepOptions) -> list[tuple[float, int]]:
@@ -85,28 +103,66 @@ def load_dac(config: Path) -> Dac:
     return Dac(build(DacParams, read_ros_params(config).get("dac", {}), prefix="dac.", source=config))
 
 
-def graph_specs(joint: str, bag: Path, backend: str, port: str | None) -> list[NodeSpec]:
-    """The open-loop graph of one joint's sweep: driver, potentiometers, recorder of ``joint``."""
-    specs = [s for s in rig_graph(backend, port) if s.module in LIVE_NODES]
-    return [*specs, NodeSpec("recorder", "recorder", {"output": str(bag),
-                                                       "topics": f"{VALVE_COMMAND.format(joint=joint)} "
-                                                                 f"{JOINTS_STATE}"})]
+def sample_period_ns(config: Path) -> int:
+    """The valve driver's sample period [ns]: its ``sample_rate`` in ``config`` (or the default)."""
+    from spanmorph_ros.graph.parameters import NODE_PARAMETERS
+
+    default = NODE_PARAMETERS["valve_driver"].params("sim")["sample_rate"].default
+    return round(1e9 / int(read_ros_params(config, "valve_driver").get("sample_rate", default)))
+
+
+def sweep_span_ns(options: SweepOptions, period_ns: int) -> tuple[int, int]:
+    """Lockstep: ``(first, end)`` sim times [ns] of the sweep: its first sample's start (the plant's
+    first step, one sample period), the end of its last sample (the driver's ``sim.end_time``)."""
+    total = sum(n for _, n in schedule(options))
+    return period_ns, period_ns + total * round(options.dt * 1e9)
+
+
+def graph_specs(joint: str, bag: Path, backend: str, port: str | None, lockstep: bool = False,
+                config: Path | None = None, end_time: float = 0.0) -> list[NodeSpec]:
+    """The open-loop graph of one joint's sweep: driver, potentiometers, recorder of ``joint``.
+
+    With ``lockstep`` (sim only) the nodes get the parameters of ``build_graph``'s lockstep graph
+    (``config`` checked as bringup checks it) and the driver stops at ``end_time`` [s].
+
+    Raises:
+        LiveSweepError: lockstep with a backend other than sim, or ``config`` is not valid for the graph.
+    """
+    recorder = {"output": str(bag), "topics": f"{VALVE_COMMAND.format(joint=joint)} {JOINTS_STATE}"}
+    if not lockstep:
+        specs = [s for s in rig_graph(backend, port) if s.module in LIVE_NODES]
+        return [*specs, NodeSpec("recorder", "recorder", recorder)]
+    values: dict[str, object] = {"backend": backend, "lockstep": True,
+                                 "set": [f"valve_driver:sim.end_time:={end_time!r}"]}
+    if config is not None:
+        values["config"] = config
+    try:
+        graph = build_graph(values)
+    except GraphError as exc:
+        raise LiveSweepError(f"lockstep sweep graph: {exc}") from None
+    specs = [s for s in graph.nodes if s.module in LIVE_NODES]
+    return [*specs, NodeSpec("recorder", "recorder", {**recorder, "use_sim_time": "true"})]
 
 
 def run_live_sweep(joints: Sequence[str], options: SweepOptions, out: Path, config: Path,
                    backend: str = "sim", port: str | None = None, live: LiveOptions | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> list[LiveRun]:
+                   progress: Callable[[int, int], None] | None = None,
+                   lockstep: bool | None = None) -> list[LiveRun]:
     """Sweep each joint in turn through a fresh live graph; one bag per joint under ``out``.
 
-    With the sim backend the plant runs at ``options.supply`` and ``options.seed``; on the serial
-    backend the supply is whatever the rig's regulator gives. ``progress(done, total)`` counts
-    published samples over all joints.
+    With the sim backend the plant runs at ``options.supply`` and ``options.seed``, in lockstep
+    unless ``lockstep`` is False; on the serial backend (real time) the supply is whatever the rig's
+    regulator gives. ``progress(done, total)`` counts published samples over all joints.
 
     Raises:
-        LiveSweepError: a bag folder exists, a node did not come up or exited during the sweep.
+        LiveSweepError: a bag folder exists, a node did not come up or exited during the sweep, the
+            lockstep graph stalled, lockstep asked of the serial backend.
         NyquistError / InsufficientDataError: from :func:`~spanmorph_ros.analysis.sweep.plan`.
     """
     live = live or LiveOptions()
+    lockstep = backend == "sim" if lockstep is None else lockstep
+    if lockstep and backend != "sim":
+        raise LiveSweepError(f"lockstep: the simulated plant only; backend {backend} runs on its own clock")
     steps = schedule(options)
     bags = {j: out / f"bag_{j}" for j in joints}
     for bag in bags.values():
@@ -115,34 +171,65 @@ def run_live_sweep(joints: Sequence[str], options: SweepOptions, out: Path, conf
     dac = load_dac(config)
     extra = {"plant.supply_pressure": repr(options.supply), "sim.seed": str(options.seed)} \
         if backend == "sim" else {}
+    period = sample_period_ns(config) if lockstep else 0
+    first, end = sweep_span_ns(options, period) if lockstep else (0, 0)
     per_joint = sum(n for _, n in steps)
     runs = []
     for i, joint in enumerate(joints):
+        specs = graph_specs(joint, bags[joint], backend, port, lockstep, config, end * 1e-9)
         sup = Supervisor(log_dir=out / "logs")
+        report = None if progress is None else \
+            (lambda done, _n, base=i * per_joint: progress(base + done, len(joints) * per_joint))
         try:
-            for spec in graph_specs(joint, bags[joint], backend, port):
+            for spec in specs:
                 sup.start(spec, config, extra if spec.module == "valve_driver" else None)
-            samples, late = _drive(sup, joint, options, steps, dac, live,
-                                   None if progress is None else
-                                   lambda done, _n, base=i * per_joint: progress(base + done,
-                                                                                 len(joints) * per_joint))
+            if lockstep:
+                samples, late = _drive_lockstep(sup, joint, options, steps, dac, live, report, first, end)
+            else:
+                samples, late = _drive(sup, joint, options, steps, dac, live, report)
         finally:
             codes = sup.stop_all(timeout=live.stop_timeout)
         recorder = codes.get("recorder")
         if recorder != 0:
             raise LiveSweepError(f"the recorder exited with code {recorder}; {bags[joint]} may be incomplete "
                                  f"(see {out / 'logs' / 'recorder.log'})")
-        runs.append(LiveRun(joint, bags[joint], samples, late, codes))
+        runs.append(LiveRun(joint, bags[joint], samples, late, codes, lockstep))
     return runs
+
+
+def _connect(sup: Supervisor, node: Any, joint: str, live: LiveOptions) -> dict[str, Any]:
+    """The valve command publishers, once the graph is connected (joint states flowing, the driver and
+    the recorder subscribed) and ``connect_margin`` has passed."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from spanmorph_msgs.msg import ValveCommand
+
+    pubs = {j: node.create_publisher(ValveCommand, VALVE_COMMAND.format(joint=j), 10) for j in ACTIVE_JOINTS}
+    seen: list[bool] = []
+    sub = node.create_subscription(JointState, JOINTS_STATE, lambda _m: seen.append(True), 10)
+    deadline = time.monotonic() + live.up_timeout
+    want = {j: 2 if j == joint else 1 for j in ACTIVE_JOINTS}  # driver (+ recorder on the swept one)
+    while not (seen and node.count_subscribers(JOINTS_STATE) >= 2
+               and all(p.get_subscription_count() >= want[j] for j, p in pubs.items())):
+        _check_alive(sup)
+        if time.monotonic() > deadline:
+            counts = ", ".join(f"{VALVE_COMMAND.format(joint=j)}: {p.get_subscription_count()}"
+                               for j, p in pubs.items())
+            raise LiveSweepError(f"graph not connected after {live.up_timeout:g} s (subscribers "
+                                 f"{counts}; {JOINTS_STATE} {'flowing' if seen else 'silent'}, "
+                                 f"{node.count_subscribers(JOINTS_STATE)} subscribers)")
+        rclpy.spin_once(node, timeout_sec=0.05)
+    node.destroy_subscription(sub)
+    time.sleep(live.connect_margin)
+    return pubs
 
 
 def _drive(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple[float, int]], dac: Dac,
            live: LiveOptions, progress: Callable[[int, int], None] | None) -> tuple[int, int]:
-    """Wait for the graph, then publish the sweep on ``joint`` and the centre on the others."""
+    """Real time: wait for the graph, then publish the sweep on ``joint`` and the centre on the others."""
     import rclpy
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
-    from sensor_msgs.msg import JointState
     from spanmorph_msgs.msg import ValveCommand
 
     from spanmorph_ros.ros import dds
@@ -151,24 +238,7 @@ def _drive(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple
     dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     node = Node("sysid_sweep")
     try:
-        pubs = {j: node.create_publisher(ValveCommand, VALVE_COMMAND.format(joint=j), 10)
-                for j in ACTIVE_JOINTS}
-        seen: list[bool] = []
-        sub = node.create_subscription(JointState, JOINTS_STATE, lambda _m: seen.append(True), 10)
-        deadline = time.monotonic() + live.up_timeout
-        want = {j: 2 if j == joint else 1 for j in ACTIVE_JOINTS}  # driver (+ recorder on the swept one)
-        while not (seen and node.count_subscribers(JOINTS_STATE) >= 2
-                   and all(p.get_subscription_count() >= want[j] for j, p in pubs.items())):
-            _check_alive(sup)
-            if time.monotonic() > deadline:
-                counts = ", ".join(f"{VALVE_COMMAND.format(joint=j)}: {p.get_subscription_count()}"
-                                   for j, p in pubs.items())
-                raise LiveSweepError(f"graph not connected after {live.up_timeout:g} s (subscribers "
-                                     f"{counts}; {JOINTS_STATE} {'flowing' if seen else 'silent'}, "
-                                     f"{node.count_subscribers(JOINTS_STATE)} subscribers)")
-            rclpy.spin_once(node, timeout_sec=0.05)
-        node.destroy_subscription(sub)
-        time.sleep(live.connect_margin)
+        pubs = _connect(sup, node, joint, live)
         clock = node.get_clock()
         step = round(options.dt * 1e9)
         held = {j: ValveCommand(valve=j, volts=CENTRE_V, dac_counts=dac.code(CENTRE_V))
@@ -205,6 +275,75 @@ def _drive(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple
         for _ in range(math.ceil(live.tail / options.dt)):
             publish(None)
         return done, late
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _drive_lockstep(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple[float, int]],
+                    dac: Dac, live: LiveOptions, progress: Callable[[int, int], None] | None, first: int,
+                    end: int) -> tuple[int, int]:
+    """Lockstep: wait for the graph, then answer each joint state stamped t in [first, end) with the
+    sweep sample of t on ``joint`` and the centre on the others (all stamped t); return once the
+    joint state at ``end`` is in and ``end_grace`` has passed."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from spanmorph_msgs.msg import ValveCommand
+
+    from spanmorph_ros.ros import dds
+    from spanmorph_ros.ros.convert import ns_stamp, stamp_ns
+
+    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    node = Node("sysid_sweep")
+    try:
+        pubs = _connect(sup, node, joint, live)
+        codes = [dac.code(options.offset + options.amplitude * math.sin(omega * k * options.dt))
+                 for omega, n in steps for k in range(n)]
+        sweep = [ValveCommand(valve=joint, volts=dac.volts(c), dac_counts=c) for c in codes]
+        held = [ValveCommand(valve=j, volts=CENTRE_V, dac_counts=dac.code(CENTRE_V))
+                for j in ACTIVE_JOINTS if j != joint]
+        step = round(options.dt * 1e9)
+        total = len(sweep)
+        per_report = max(1, round(live.progress_period / options.dt))
+        latest = -1  # stamp [ns] of the latest joint state
+        done = 0  # sweep samples answered (each on every plant step inside it)
+
+        def answer(state: JointState) -> None:
+            nonlocal latest, done
+            t = stamp_ns(state.header.stamp)
+            latest = max(latest, t)
+            if not first <= t < end:
+                return
+            n = (t - first) // step
+            stamp = ns_stamp(t)
+            for msg in (sweep[n], *held):
+                msg.header.stamp = stamp
+                pubs[msg.valve].publish(msg)
+            if n + 1 > done:
+                done = n + 1
+                if progress is not None and (done % per_report == 0 or done == total):
+                    progress(done, total)
+
+        node.create_subscription(JointState, JOINTS_STATE, answer, 10)
+        moved = time.monotonic()
+        seen = latest
+        while latest < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            _check_alive(sup)
+            now = time.monotonic()
+            if latest != seen:
+                seen, moved = latest, now
+            elif now - moved > live.up_timeout:
+                raise LiveSweepError(f"lockstep: no new joint state for {live.up_timeout:g} s at sim time "
+                                     f"{max(latest, 0) * 1e-9:.3f} s (sweep to {end * 1e-9:.3f} s)"
+                                     + (f" (see {sup.log_dir})" if sup.log_dir else ""))
+        grace = time.monotonic() + live.end_grace
+        while time.monotonic() < grace:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        _check_alive(sup)
+        return done, 0
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
