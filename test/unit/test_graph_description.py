@@ -104,8 +104,7 @@ def cases(tmp: Path, gains: list[Path]) -> list[tuple[list[str], dict[str, str]]
         (["--backend", "serial", "--port", "/dev/ttyUSB7"], {"backend": "serial", "port": "/dev/ttyUSB7"}),
         (["--sim", "--record", "--bag", bag], {"record": "true", "bag": bag}),
         (["--sim-time", "--rate", "2.5"], {"sim_time": "true", "rate": "2.5"}),
-        (["--sim", "--lockstep", "--record", "--bag", bag],
-         {"lockstep": "true", "record": "true", "bag": bag}),
+        (["--sim", "--lockstep"], {"lockstep": "true"}),  # with --record, bringup also holds the start
         (["--params", str(gains[0]), "--params", str(gains[1])],
          {"params": f"{gains[0]} '{gains[1]}'"}),
         (["--set", "span_command:profile.kind:=sine", "--set", "joint_pid_shoulder:pid.kp:=12.5",
@@ -151,6 +150,8 @@ def test_the_processes_carry_what_the_arguments_ask(tmp_path, gains, monkeypatch
     assert "lockstep" not in locked["avian_mapping"] and "lockstep" not in locked["inverse_kinematics"]
     ended = bringup.graph_for(bringup_args(["--lockstep", "--duration", "12.5"]))
     assert dict(ended.nodes[0].params)["sim.end_time"] == "12.5"  # --duration counts sim seconds
+    held = bringup.graph_for(bringup_args(["--lockstep", "--record", "--bag", str(tmp_path / "b")]))
+    assert dict(held.nodes[0].params)["sim.lockstep_hold"] == "true"  # released once the recorder is on
 
     recorded = launch_side({"record": "true", "bag": str(tmp_path / "bag")})[0]
     assert [p.name for p in recorded] == [*RIG, "recorder"]
