@@ -3,9 +3,10 @@
 ``--backend sim`` runs the sweep on the simulated single-joint bench, offline and faster than real
 time (u = 5 + 2 sin wt V, 3 bar, 50 Hz; one process per frequency and joint); ``--backend bag``
 reads a recorded sweep (``/valve/<joint>/command`` and ``/joints/state``). ``--live`` runs the same
-sweep in real time through the live graph, open loop (valve_driver with ``--backend sim`` or
-``serial --port TTY``, potentiometer_publisher and a recorder into ``--out``/bag_<joint>; no PID),
-then analyses the bag. Writes to ``--out``:
+sweep through the live graph, open loop (valve_driver with ``--backend sim`` or ``serial --port
+TTY``, potentiometer_publisher and a recorder into ``--out``/bag_<joint>; no PID), then analyses
+the bag: on the sim in lockstep (the sweep answers each sample in the PIDs' place, README
+"Lockstep"), on the rig in real time. Writes to ``--out``:
 ``results.json`` (gain and phase per frequency, band models, validation matrix, fit quality),
 ``bode.png`` (Fig 10 style) and ``validation.png`` (Fig 9 style). Gains are rad/V of the valve
 voltage minus its centre; printed angles are deg. Exit 2 on bad input (frequency at or above
@@ -45,7 +46,7 @@ def register(subparsers: Any) -> None:
                    help="sim: offline plant (or the live sim graph with --live); bag: read --bag; "
                    "serial: the real rig through the live graph (needs --live)")
     p.add_argument("--live", action="store_true",
-                   help="run the sweep in real time through the live ROS graph (sim or serial)")
+                   help="run the sweep through the live ROS graph (sim: in lockstep; serial: real time)")
     p.add_argument("--port", help="serial device of the board, for --live --backend serial "
                    "(default: the rig YAML's serial.port)")
     p.add_argument("--bag", type=pathname, help="recorded sweep (bag folder or .mcap), for --backend bag")
