@@ -61,6 +61,8 @@ def run(extra: list[str], seconds: float, logs: Path, busy: int = 0) -> tuple[fl
     (w0, s0), (w1, s1) = clock[0], clock[-1]
     log = (logs / "valve_driver.log").read_text()
     line = next((m.group(0) for m in STALE.finditer(log)), "-")
+    for stale in (text for text in log.splitlines() if "stale step at" in text):
+        line += "\n    " + stale
     return (s1 - s0) / (w1 - w0), states, line
 
 

@@ -5,7 +5,9 @@ processes), the sine span profile, one on an idle machine and one with two busy 
 (``python -c 'while True: pass'`` twice, started and killed by this test by pid). The contract
 (README, "Lockstep"): with no stale step, the recorded joint states are bit-identical sample by
 sample, and so are the valve commands that answered them. Each run covers every sample: the
-driver's tally says 600 steps to sim time 6.000 s, 0 stale.
+driver's tally says 600 steps to sim time 6.000 s, 0 stale. The step bound is raised to
+STEP_BOUND: a stale step is the one way a run can depend on the machine, and this test is about
+the waiting, which must not give up because two busy loops slow a 2-core machine down.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ SIM_SECONDS = 6.0
 SAMPLE_RATE = 100  # Hz, the rig YAML's valve_driver sample_rate
 TALLY = re.compile(r"lockstep: (\d+) steps to sim time ([\d.]+) s, (\d+) stale")
 WALL_TIMEOUT = 180.0  # s, generous: the run's length in wall time is what load changes
+STEP_BOUND = 10.0  # s of wall time a step may wait (valve_driver sim.lockstep_timeout; default 1 s)
 
 
 @pytest.fixture()
@@ -43,7 +46,8 @@ def _run(tmp: Path, name: str) -> tuple[dict[str, dict[int, tuple[float, ...]]],
     bag, logs = tmp / f"bag_{name}", tmp / f"logs_{name}"
     cmd = [sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--sim", "--lockstep", "--record",
            "--bag", str(bag), "--duration", f"{SIM_SECONDS:g}", "--log-dir", str(logs),
-           "--set", "span_command:profile.kind:=sine"]
+           "--set", "span_command:profile.kind:=sine",
+           "--set", f"valve_driver:sim.lockstep_timeout:={STEP_BOUND}"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=WALL_TIMEOUT)
     assert done.returncode == 0, done.stdout + done.stderr
     tally = TALLY.search((logs / "valve_driver.log").read_text())
@@ -69,7 +73,8 @@ def test_the_same_run_idle_and_under_two_busy_loops_is_bit_identical(tmp_path, r
         a, b = idle[topic], loaded[topic]
         # the recorder is up before the rig starts: both bags hold every sample, 10 ms to 6 s
         period = 1_000_000_000 // SAMPLE_RATE
-        assert sorted(a) == sorted(b) == list(range(period, steps * period + 1, period)), (topic, len(a), len(b))
+        grid = list(range(period, steps * period + 1, period))
+        assert sorted(a) == sorted(b) == grid, (topic, len(a), len(b))
         common = sorted(a)
         largest = max(largest, max(abs(x - y) for k in common for x, y in zip(a[k], b[k], strict=True)))
     print(f"largest difference between the idle and the loaded run: {largest!r}")
