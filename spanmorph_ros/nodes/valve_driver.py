@@ -312,11 +312,7 @@ class ValveDriver(Node):
         return True
 
     def _advance(self) -> None:
-        """Step the host-timed backend one period: watchdog check, plant step, samples, /clock.
-
-        The samples go first: the feedback path (potentiometer_publisher, the PIDs) starts on them
-        while /clock reaches every node; each message carries its stamp, so none waits for /clock.
-        """
+        """Step the host-timed backend one period: watchdog check, plant step, /clock, samples."""
         sim = self._sim
         assert sim is not None
         self._expire()
@@ -325,12 +321,12 @@ class ValveDriver(Node):
         self._out = []
         if self._clock_pub is not None:
             self._sim_ns += sim.period_ns
+            if self._clock_due():
+                msg = ClockMsg()
+                msg.clock = ns_stamp(self._sim_ns)
+                self._clock_pub.publish(msg)
+                self._out.append((self._clock_pub, msg))
         self._publish_samples()
-        if self._clock_pub is not None and self._clock_due():
-            msg = ClockMsg()
-            msg.clock = ns_stamp(self._sim_ns)
-            self._clock_pub.publish(msg)
-            self._out.append((self._clock_pub, msg))
 
     def _clock_due(self) -> bool:
         """Whether this step publishes /clock: every step, in lockstep every ``sim.lockstep_clock_period``."""
