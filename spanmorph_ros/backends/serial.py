@@ -401,18 +401,23 @@ class SerialBackend(Backend):
             self._send_centre(port, f"first frame after reopening (fault: {self._notes['last_fault']})")
         self._handshake(time.monotonic())
         while not self._stop.is_set():
-            # Read what is waiting before the timers judge the link: after a stall of this thread
-            # (the GIL held elsewhere, the scheduler) the board's samples are in the buffer, and the
-            # board was not silent.
+            # The timers judge the link at ``now``, and only after every byte that arrived before
+            # ``now`` has been read: a stall of this thread (the GIL held elsewhere, the scheduler)
+            # before, inside or after the blocking read leaves the board's samples in the buffer,
+            # and the board was not silent. So the time is taken after the blocking read and what
+            # arrived meanwhile is read before the timers run.
             try:
                 data = port.read(port.in_waiting or 1)
+                now = time.monotonic()
+                waiting = port.in_waiting
+                if waiting:
+                    data += port.read(waiting)
             except IO_ERRORS as exc:
                 raise _LinkLost(f"read error on {self.params.port}: {exc}") from None
             if data:
-                now = time.monotonic()
                 for item in self._decoder.feed(data):
                     self._handle(port, item, now)
-            self._timers(port, time.monotonic())
+            self._timers(port, now)
         self._send_centre(port, "shutdown")
         try:
             port.flush()
