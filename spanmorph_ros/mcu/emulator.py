@@ -119,9 +119,10 @@ class Event:
 
     Kinds and their ``data``: ``port`` (path), ``boot``, ``hello`` (host_id, major, minor, accepted),
     ``configure`` (sample_rate_hz, watchdog_ms, accepted), ``released`` (counts: a SET_VALVES took the
-    valves out of centre), ``watchdog`` (silent_ms, timeout_ms, counts), ``nack`` (type, seq, code),
-    ``rx`` (index, type, seq, counts, centre: each valid host frame after a boot or a stall, up to the
-    first HELLO, at most :data:`RX_REPORT`), ``stall`` / ``stall_end`` (ms, asked / actual),
+    valves out of centre), ``watchdog`` (silent_ms: the silence the board timed, timeout_ms, counts),
+    ``nack`` (type, seq, code), ``rx`` (index, type, seq, counts, centre: each valid host frame after
+    a boot or a stall, up to the first HELLO, at most :data:`RX_REPORT`), ``stall`` / ``stall_end``
+    (ms, asked / actual),
     ``unplug`` (ms), ``baud`` (host, board), ``faults`` (the new :class:`FaultParams` fields),
     ``plant_fault`` (message).
     """
@@ -378,18 +379,25 @@ class Board:
 
     def next_deadline(self) -> float:
         """The monotonic time [s] of the next sample, watchdog expiry or STATUS."""
-        deadline = self._due()
-        if self.powered:
-            deadline = min(deadline, self._next_status)
-            if self._fed_at is not None:
-                deadline = min(deadline, self._fed_at + self.watchdog_ms / 1000)
-        return deadline
+        deadline = min(self._due(), self._expiry())
+        return min(deadline, self._next_status) if self.powered else deadline
 
     def service(self, now: float) -> None:
-        """Run what is due at ``now`` [s]: the watchdog, the samples (plant steps), the periodic STATUS."""
-        if self.powered and self._fed_at is not None and now >= self._fed_at + self.watchdog_ms / 1000:
-            self._trip(now)
-        while now >= (t := self._due()):
+        """Run what is due by ``now`` [s]: the watchdog, the samples (plant steps), the periodic STATUS.
+
+        Each runs at its own due time on the board's clock, in that order, as the firmware's timers
+        would: a late call (the emulator's thread held up by the scheduler) trips the watchdog at
+        its timeout, after the samples due before it (held counts) and before those due after it
+        (centred), and reports the silence the board timed, not the thread's lateness.
+        """
+        while True:
+            t = self._due()
+            expiry = self._expiry()
+            if expiry <= now and expiry <= t:
+                self._trip(expiry)
+                continue
+            if now < t:
+                break
             if now - t > LATE_LIMIT:  # far behind real time: skip the backlog, keep the plant consistent
                 self._schedule = (now, 0)
                 if self.powered:
@@ -402,6 +410,12 @@ class Board:
         if self.powered and now >= self._next_status:
             self._send_status(now)
 
+    def _expiry(self) -> float:
+        """When the watchdog trips unless a valid host frame comes first [s] (inf: not armed)."""
+        if not self.powered or self._fed_at is None:
+            return float("inf")
+        return self._fed_at + self.watchdog_ms / 1000
+
     def _due(self) -> float:
         """When the next sample is due [s] (sample times are anchor + k period: no drift)."""
         if self._schedule is None:
@@ -409,12 +423,13 @@ class Board:
         anchor, k = self._schedule
         return anchor + k * self._period
 
-    def _trip(self, now: float) -> None:
-        silent = now - self._fed_at  # type: ignore[operator]
+    def _trip(self, at: float) -> None:
+        """The watchdog expired at ``at`` [s] (its due time): centre, count, STATUS (spec §6.2)."""
+        silent = at - self._fed_at  # type: ignore[operator]
         self._fed_at = None  # armed again by the next valid host frame
         self.counts = self.centre_counts
         self.watchdog_trips += 1
-        self._set_flags(now, self.flags | StatusFlag.WATCHDOG_TRIPPED | StatusFlag.VALVES_CENTRED, force=True)
+        self._set_flags(at, self.flags | StatusFlag.WATCHDOG_TRIPPED | StatusFlag.VALVES_CENTRED, force=True)
         self._emit("watchdog", {"silent_ms": round(silent * 1000, 3), "timeout_ms": self.watchdog_ms,
                                 "counts": list(self.counts)})
 
@@ -712,10 +727,13 @@ class Emulator:
                 self._timers(now)
                 if self._master is not None and self._stall_until is None:
                     self._check_baud()
-                    if self._master in readable:
-                        data = _read(self._master)
-                        if data:
-                            self.board.receive(self.line.wire(data), now)
+                    # Read whether or not select saw the pty readable: this thread may have been
+                    # held up (the scheduler, the GIL) between select and ``now``, and the host's
+                    # frames of that time are waiting; a UART would have received them, so they feed
+                    # the watchdog before service() judges it at ``now``.
+                    data = _read(self._master)
+                    if data:
+                        self.board.receive(self.line.wire(data), now)
                     self.board.service(now)
                     self._write()
                 else:

@@ -8,6 +8,7 @@ they wait for events or frames with bounded waits.
 from __future__ import annotations
 
 import json
+import math
 import queue
 import random
 import subprocess
@@ -155,6 +156,30 @@ def test_watchdog_centres_at_exactly_its_timeout_and_only_set_valves_releases():
     assert host.board.counts == CENTRE and host.board.watchdog_trips == 3
 
 
+def test_a_late_service_runs_the_watchdog_at_its_own_time_between_the_samples():
+    """The emulator's thread can be held up (the scheduler of a loaded machine): a service() that comes
+    30 ms after the watchdog's timeout still trips it at the timeout on the board's clock, as the
+    firmware's timer would. The samples due before the trip step the plant with the held counts,
+    those due from the trip on with the centre, and the event reports the 200 ms the board timed."""
+    host = Host()
+    host.connect()
+    host.send(SetValves((200, 60)), 0.0)  # fed at 0: the watchdog is due at 0.2 s
+    host.run(0.15 + 1e-9)  # the samples up to 0.15 s
+    steps: list[tuple[float, ...]] = []
+    real_step = host.board.rig.step
+
+    def step(*volts: float, dt: float):
+        steps.append(volts)
+        return real_step(*volts, dt=dt)
+
+    host.board.rig.step = step
+    host.board.service(0.23 + 1e-9)  # late: the samples of 0.16..0.23 s and the trip at 0.2 s
+    held, centre = (DAC.volts(200), DAC.volts(60)), (DAC.volts(128), DAC.volts(128))
+    assert steps == [held] * 4 + [centre] * 4  # 0.16..0.19 s held, 0.20..0.23 s centred
+    assert host.board.watchdog_trips == 1 and host.board.counts == CENTRE
+    assert ("watchdog", {"silent_ms": 200.0, "timeout_ms": 200, "counts": [128, 128]}) in host.events
+
+
 def test_configure_sets_rate_and_watchdog_and_refuses_what_the_link_cannot_carry():
     host = Host()
     host.connect()
@@ -284,7 +309,7 @@ class Port:
         self.serial.write(encode(msg, self.seq))
         self.seq = (self.seq + 1) & 0xFF
 
-    def until(self, done, timeout: float = 3.0) -> list:
+    def until(self, done, timeout: float = 10.0) -> list:
         deadline = time.monotonic() + timeout
         while not done(self.heard):
             assert time.monotonic() < deadline, "not heard in time"
@@ -326,12 +351,15 @@ def test_over_a_pty_set_valves_moves_the_plant_and_silence_trips_the_watchdog(em
     port.send(Hello(1))
     port.until(lambda h: bool(of(HelloAck, h)))
     start = emulator.state().angles["shoulder"]
-    for _ in range(30):  # 0.3 s of commands, then silence
+    sent, deadline = 0, time.monotonic() + 30.0
+    while sent < 30 or emulator.state().angles["shoulder"] <= start + 0.02:  # 0.3 s of commands, then silence
+        assert time.monotonic() < deadline, "the plant did not move"
         port.send(SetValves((230, 128)))
+        sent += 1
         port.next()
-    assert emulator.state().angles["shoulder"] > start + 0.02
-    trip = emulator.wait_for("watchdog", timeout=2.0)
-    assert 200.0 <= trip.data["silent_ms"] < 250.0  # centred within the timeout (plus the loop's latency)
+    since = len(emulator.events)
+    trip = emulator.wait_for("watchdog", since=since, timeout=10.0)
+    assert trip.data["silent_ms"] == 200.0  # at the timeout on the board's clock, however late the thread ran
     assert trip.data["counts"] == list(CENTRE) and emulator.state().counts == CENTRE
     status = port.until(lambda h: any(isinstance(m, Status) and m.flags & StatusFlag.WATCHDOG_TRIPPED
                                       for m in h))
@@ -345,19 +373,72 @@ def test_over_a_pty_faults_never_stop_the_emulator(emulator):
     port.until(lambda h: bool(of(HelloAck, h)))
     emulator.set_faults(FaultParams(corrupt=0.05, garbage_rate=300.0, drop=0.1, truncate=0.1))
     noise = random.Random(3)
-    deadline = time.monotonic() + 1.0
-    while time.monotonic() < deadline:
+
+    def served() -> bool:  # both directions rejected and delivered frames
+        stats, state = port.decoder.stats, emulator.state()
+        return (stats.crc_errors + stats.cobs_errors + stats.too_long > 10 and stats.frames_good > 10
+                and state.rx_crc_errors + state.rx_frame_errors > 10)
+    deadline = time.monotonic() + 30.0  # a wait: about 1 s on a quiet machine
+    while not served():
+        assert time.monotonic() < deadline, (port.decoder.stats, emulator.state())
         port.serial.write(noise.randbytes(20))  # garbage from the host too
         port.send(SetValves((129, 127)))
         port.next()
-    stats = port.decoder.stats
-    assert stats.crc_errors + stats.cobs_errors + stats.too_long > 10 and stats.frames_good > 10
-    assert emulator.state().rx_crc_errors + emulator.state().rx_frame_errors > 10
     emulator.set_faults(FaultParams())
     port.serial.write(b"\x00")
     port.send(Hello(6))
     port.until(lambda h: any(isinstance(m, HelloAck) and m.host_id == 6 for m in h))
     port.close()
+
+
+def test_over_a_pty_host_frames_that_came_while_the_emulator_was_held_up_feed_its_watchdog(tmp_path,
+                                                                                            monkeypatch):
+    """The emulator's thread held up for 300 ms just after its select returned on a timer (the
+    scheduler of a loaded machine), while the host fed the board every 20 ms: the HEARTBEATs that
+    wait in the pty are read before the watchdog is judged, as a UART would have received them, so
+    the board does not trip on a host that was never silent."""
+    import spanmorph_ros.mcu.emulator as module
+
+    emu = Emulator(Rig(PLANT, seed=2), link=tmp_path / "rig")
+    held = threading.Event()
+    armed = threading.Event()
+    real = module.select
+
+    class HeldUp:
+        @staticmethod
+        def select(r, w, x, timeout):
+            out = real.select(r, w, x, timeout)
+            if armed.is_set() and not held.is_set() and emu._master not in out[0]:
+                held.set()  # woken by a timer with nothing from the host yet, then held up
+                time.sleep(0.3)
+            return out
+
+    monkeypatch.setattr(module, "select", HeldUp)
+    emu.start()
+    try:
+        port = Port(emu.path)
+        since = len(emu.events)
+        port.send(Hello(7))  # feeds the watchdog, as every valid host frame
+        sends = [time.monotonic()]
+        port.until(lambda h: bool(of(HelloAck, h)))
+        armed.set()
+        deadline = time.monotonic() + 30.0
+        fed_until = None
+        while fed_until is None or time.monotonic() < fed_until:
+            assert time.monotonic() < deadline, "the emulator's select was never held up"
+            port.send(Heartbeat())
+            sends.append(time.monotonic())
+            time.sleep(0.02)
+            if held.is_set() and fed_until is None:
+                fed_until = time.monotonic() + 0.6  # past the held-up select and a watchdog timeout
+        port.close()
+    finally:
+        emu.stop()
+    # A trip is right only after a host silence of the timeout (this test thread, too, can be held up
+    # on a loaded machine): a gap of 200 ms between two HEARTBEATs that began before the trip.
+    gaps = list(zip(sends, sends[1:] + [math.inf], strict=True))
+    trips = [e for e in emu.events[since:] if e.kind == "watchdog"]
+    assert all(any(a <= trip.t and b - a >= 0.2 for a, b in gaps) for trip in trips), (trips, sends)
 
 
 def test_unplug_removes_the_pty_and_the_board_boots_on_a_new_one(emulator):
