@@ -4,9 +4,11 @@ potentiometer_publisher, both joint_pid, inverse_kinematics, avian_mapping, span
 
 The emulator runs with ``--events``: its JSON events (hello, rx, watchdog, released, ...) and its
 stdin (fault specs) let the tests inject faults and see what the board received. A probe node
-publishes setpoints and reads /wing/measured and /diagnostics. Every wait is bounded; the closed-loop
-tolerance is the sim graph's (test_closed_loop.py, where it is justified): within 1 % span, settled
-within 9 s of the setpoint.
+publishes setpoints and reads /wing/measured, /rig/raw and /diagnostics. Every wait is bounded (a
+wall-clock wait, not a tolerance); the closed-loop tolerance is the sim graph's (test_closed_loop.py,
+where it is justified): within 1 % span, settled within 9 s of the board's clock after the setpoint.
+Deadlines are judged on the board's clock (its event times and ``mcu_time_us``) and on header
+stamps. The last test runs the backend in process against the emulator, to hold its I/O thread up.
 """
 
 from __future__ import annotations
@@ -27,10 +29,11 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from spanmorph_msgs.msg import WingTarget
+from spanmorph_msgs.msg import RawSample, WingTarget
 from std_msgs.msg import Float64
 
 from spanmorph_ros.ros import dds
+from spanmorph_ros.ros.convert import stamp_ns
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config" / "rig_6bar_20_10.yaml"
@@ -38,6 +41,8 @@ TOLERANCE = 1.0  # [% span], as test_closed_loop.SPAN_TOL
 SETTLE = 9.0  # [s], as test_closed_loop.SETTLE + 1 s
 SETTLED_SAMPLES = 50  # consecutive /wing/measured inside the tolerance (0.5 s at 100 Hz)
 CENTRE = [128, 128]
+SILENCE_FAULT = re.compile(r"link lost: no SAMPLE for \d+\.\d{3} s; valves centred; retrying \(attempt \d+\)")
+"""The backend's ERROR status for a link fault that is a SAMPLE silence (a stall on either side)."""
 
 
 class Child:
@@ -107,23 +112,37 @@ class Board(Child):
 
 
 class Probe:
-    """The tester node: setpoints out, /wing/measured and the valve driver's diagnostics in."""
+    """The tester node: setpoints out; /wing/measured, /rig/raw and the valve driver's diagnostics in.
+
+    Everything is kept with its header stamp (the valve driver's clock: a sample's stamp travels to
+    /wing/measured), so the tests judge timing by stamps and by the board's clock (``mcu_time_us``)
+    rather than by when this process got to read a message.
+    """
 
     def __init__(self) -> None:
         self.node = Node("serial_rig_probe")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self.measured: list[float] = []
+        self.measured: list[tuple[int, float]] = []  # (stamp ns, span_pct) of /wing/measured
+        self.board_us: dict[int, int] = {}  # /rig/raw: stamp ns -> mcu_time_us (the board's clock)
         self.diags: dict[str, list[tuple[int, str, dict[str, str]]]] = {}
+        self.stamps: dict[str, list[int]] = {}  # the header stamp [ns] of each entry of diags
         self.setpoint = self.node.create_publisher(Float64, "/span/setpoint", 10)
-        self.node.create_subscription(WingTarget, "/wing/measured",
-                                      lambda m: self.measured.append(m.span_pct), 100)
+        self.node.create_subscription(WingTarget, "/wing/measured", self._on_measured, 1000)
+        self.node.create_subscription(RawSample, "/rig/raw", self._on_raw, 1000)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+
+    def _on_measured(self, msg: WingTarget) -> None:
+        self.measured.append((stamp_ns(msg.header.stamp), msg.span_pct))
+
+    def _on_raw(self, msg: RawSample) -> None:
+        self.board_us[stamp_ns(msg.header.stamp)] = msg.mcu_time_us
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
             values = {kv.key: kv.value for kv in s.values}
             self.diags.setdefault(s.name, []).append((s.level[0], s.message, values))
+            self.stamps.setdefault(s.name, []).append(stamp_ns(msg.header.stamp))
 
     def spin_until(self, done: Callable[[], bool], timeout: float = 10.0, what: str = "condition") -> None:
         deadline = time.monotonic() + timeout
@@ -137,29 +156,67 @@ class Probe:
         return self.diags[f"{node}: backend"][-1]
 
     def wait_backend(self, match: Callable[[int, str, dict[str, str]], bool], node: str = "valve_driver",
-                     timeout: float = 10.0) -> tuple[int, str, dict[str, str]]:
+                     timeout: float = 30.0) -> tuple[int, str, dict[str, str]]:
         name = f"{node}: backend"
         seen = len(self.diags.get(name, []))
         self.spin_until(lambda: any(match(*s) for s in self.diags.get(name, [])[seen:]), timeout,
                         f"{node} backend status")
         return next(s for s in self.diags[name][seen:] if match(*s))
 
-    def track(self, span: float) -> float:
-        """Command ``span`` [%]; wait until /wing/measured has settled within TOLERANCE; returns the last."""
-        self.spin_until(lambda: self.setpoint.get_subscription_count() >= 1, what="span_command")
-        self.setpoint.publish(Float64(data=span))
-        start = len(self.measured)
+    def sessions_since(self, stamp: int) -> list[int]:
+        """Stamps [ns] of the valve driver's first status in each session that began after ``stamp``."""
+        name = "valve_driver: backend"
+        seen, starts = None, []
+        for at, (_, _, values) in zip(self.stamps.get(name, []), self.diags.get(name, []), strict=True):
+            sessions = int(values["sessions"])
+            if at > stamp and seen is not None and sessions > seen:
+                starts.append(at)
+            seen = sessions if seen is None else max(seen, sessions)
+        return starts
 
-        def settled() -> bool:
-            recent = self.measured[start:][-SETTLED_SAMPLES:]
-            return len(recent) == SETTLED_SAMPLES and all(abs(m - span) <= TOLERANCE for m in recent)
-        try:
-            self.spin_until(settled, SETTLE, f"span settled at {span} +- {TOLERANCE} %")
-        except AssertionError as exc:
-            recent = [round(m, 2) for m in self.measured[start:][-SETTLED_SAMPLES:]]
-            raise AssertionError(f"{exc}: {len(self.measured) - start} samples since the command, "
-                                 f"the last {recent}") from None
-        return self.measured[-1]
+    def track(self, span: float, timeout: float = 120.0) -> float:
+        """Command ``span`` [%]; wait until /wing/measured has settled within TOLERANCE; returns the last.
+
+        Settled: SETTLED_SAMPLES consecutive samples inside the tolerance, the last of them at most
+        SETTLE of the board's clock after the first sample of the window. The window opens at the
+        command, and again at the first status of each new session (a link fault recovered: the
+        valves were centred meanwhile, tracking starts over). ``timeout`` is a wall-clock wait only.
+        """
+        self.spin_until(lambda: self.setpoint.get_subscription_count() >= 1, what="span_command")
+        commanded = self.node.get_clock().now().nanoseconds
+        self.setpoint.publish(Float64(data=span))
+        verdict: dict[str, object] = {}
+
+        def window() -> list[tuple[int, int, float]]:
+            opened = max([commanded, *self.sessions_since(commanded)])
+            board = self.board_us
+            return [(at, board[at], m) for at, m in self.measured if at > opened and at in board]
+
+        def judged() -> bool:
+            samples = window()
+            run = 0
+            for at, board_us, m in samples:
+                if board_us - samples[0][1] > SETTLE * 1e6:  # past SETTLE of board time, not settled:
+                    verdict["late"] = samples  # late, unless a link fault came first, which a status
+                    statuses = self.stamps.get("valve_driver: backend", [])  # after this sample tells
+                    return bool(statuses) and statuses[-1] > at and not self.faulted()
+                run = run + 1 if abs(m - span) <= TOLERANCE else 0
+                if run >= SETTLED_SAMPLES:
+                    verdict["settled"] = m
+                    return True
+            return False
+        self.spin_until(judged, timeout, f"span settled at {span} +- {TOLERANCE} % (or late)")
+        if "settled" not in verdict:
+            samples = verdict["late"]
+            recent = [round(m, 2) for *_, m in samples[-SETTLED_SAMPLES:]]
+            raise AssertionError(f"span not settled at {span} +- {TOLERANCE} % within {SETTLE:g} s of the "
+                                 f"board's clock: {len(samples)} samples in the window, the last {recent}")
+        return verdict["settled"]
+
+    def faulted(self) -> bool:
+        """The valve driver's latest backend status reports a link fault (no session)."""
+        statuses = self.diags.get("valve_driver: backend", [])
+        return bool(statuses) and statuses[-1][0] == 2
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -183,10 +240,10 @@ def graph(ros, tmp_path_factory):
                      "--config", str(CONFIG)])
     probe = Probe()
     try:
-        up = bringup.wait_line(lambda line: "up: /valve_driver (pid" in line)
-        bringup.wait_line(lambda line: "all nodes up" in line)
+        up = bringup.wait_line(lambda line: "up: /valve_driver (pid" in line, timeout=60.0)
+        bringup.wait_line(lambda line: "all nodes up" in line, timeout=60.0)
         pid = int(re.search(r"pid (\d+)", up).group(1))
-        probe.spin_until(lambda: probe.backend()[0] == 0, what="the serial session")
+        probe.spin_until(lambda: probe.backend()[0] == 0, 60.0, "the serial session")
         yield board, bringup, probe, pid
     finally:
         probe.close()
@@ -216,21 +273,34 @@ def board_errors(values: dict[str, str]) -> int:
 
 
 def test_closed_loop_over_serial_tracks_40_then_60_percent(graph):
-    """Tracks over the link with no link fault and no rejected frame while the loop runs.
+    """Tracks over the link (within TOLERANCE, settled within SETTLE of the board's clock) with no
+    rejected frame; every link fault meanwhile is a SAMPLE silence that the link recovered from.
 
-    The counters are taken from the first status after the graph is up: while eight processes start
-    on two cores, the driver or the emulator can stall past the 200 ms link and board timeouts (seen
-    in 2 of 8 runs on Jazzy, 0 of 8 on Kilted, at the start only), and the link then centres and
-    reconnects as designed (test_a_stall_centres_..., test_an_unplug_then_replug_...).
+    Faults are not ruled out, because a silence of ``serial.silence_timeout`` (200 ms) is a fault by
+    design and a loaded two-core machine can hold the emulator's process up that long (measured
+    beside two busy loops and other test runs: its loop held up to 0.4 s, 8 faults in 120 s; the
+    board trips the same way when the driver is held up past its 200 ms watchdog). Those faults
+    centre the valves and reconnect as designed (test_a_stall_..., test_an_unplug_...). Checked
+    instead: each fault is such a silence ('no SAMPLE for ...'), each ended in a new session (faults
+    <= reconnects: see ``recovered``; the link OK at the end), and tracking holds except across them
+    (Probe.track opens its window again at each new session). A held-up host thread is no fault at all
+    (test_a_host_io_thread_held_up_...). The counters are taken from the first status after the
+    graph is up.
     """
     board, bringup, probe, pid = graph
+    name = "valve_driver: backend"
     before = probe.wait_backend(lambda level, message, values: True)[2]  # a fresh status, not the last seen
+    since = len(probe.diags[name])
     for span in (40.0, 60.0):
         assert probe.track(span) == pytest.approx(span, abs=TOLERANCE)
-    level, message, values = probe.backend()
-    assert level == 0 and message.startswith("board 0x454d5531 (protocol 1.0) on ")
-    new = {key: int(values[key]) - int(before[key]) for key in ("samples", "faults", "crc_errors")}
-    assert new["samples"] > 0 and (new["faults"], new["crc_errors"]) == (0, 0), str(values)
+    level, message, values = probe.wait_backend(lambda lv, m, v: lv == 0, timeout=30.0)  # recovered, no WARN
+    assert message.startswith("board 0x454d5531 (protocol 1.0) on ")
+    new = {key: int(values[key]) - int(before[key])
+           for key in ("samples", "faults", "reconnects", "crc_errors", "framing_errors")}
+    faults = {m for lv, m, _ in probe.diags[name][since:] if lv == 2}
+    assert new["samples"] > 0 and new["faults"] <= new["reconnects"], f"{new} {values}"
+    assert (new["crc_errors"], new["framing_errors"]) == (0, 0), f"{new} {values}"
+    assert all(SILENCE_FAULT.fullmatch(m) for m in faults), f"{faults} {values}"
 
 
 def test_one_percent_corrupt_bytes_are_counted_and_the_loop_still_tracks(graph):
@@ -247,25 +317,54 @@ def test_one_percent_corrupt_bytes_are_counted_and_the_loop_still_tracks(graph):
     assert alive(bringup, pid)
 
 
+def since_status(probe: Probe, index: int, match: Callable[[int, str, dict[str, str]], bool],
+                 timeout: float = 30.0) -> tuple[int, str, dict[str, str]]:
+    """The first backend status of the valve driver from entry ``index`` on that matches (a wait)."""
+    name = "valve_driver: backend"
+    probe.spin_until(lambda: any(match(*s) for s in probe.diags.get(name, [])[index:]), timeout,
+                     "valve_driver backend status")
+    return next(s for s in probe.diags[name][index:] if match(*s))
+
+
+def recovered(probe: Probe, before: dict[str, str], index: int, values: dict[str, str]) -> list[str]:
+    """Check that every link fault since ``before`` ended in a new session (by ``values``, a later
+    status); returns the ERROR messages seen from status entry ``index`` on.
+
+    A fault can take more than one session: a board held up past ``serial.hello_period`` (0.5 s)
+    answers each repeated HELLO of the attempt, and each answer restarts its session (spec §8.2).
+    """
+    faults = int(values["faults"]) - int(before["faults"])
+    reconnects = int(values["reconnects"]) - int(before["reconnects"])
+    assert 1 <= faults <= reconnects and values["state"] == "running", f"{before} -> {values}"
+    return [m for lv, m, _ in probe.diags["valve_driver: backend"][index:] if lv == 2]
+
+
 def test_a_stall_centres_on_the_first_frame_after_the_fault_and_control_resumes(graph):
+    """A 500 ms stall of the board's serial I/O: the host judges the silence (at least
+    ``serial.silence_timeout``, 0.2 s, and within the stall: the link is judged by what arrived),
+    centres with its first frame after the fault, then a HELLO, and control resumes.
+
+    Control resumes within 2 s of the stall's end on the board's clock: the host's HELLO waits in the
+    port when the stall ends, so the bound leaves the scheduler of a loaded machine most of 2 s. The
+    stall's fault is found by its centre frame (the last but one the board read after the stall);
+    other faults meanwhile must be SAMPLE silences that the link recovered from.
+    """
     board, bringup, probe, pid = graph
     before = probe.backend()[2]
+    index = len(probe.diags["valve_driver: backend"])
     board.fault("stall=500")
     stalled = board.wait_event("stall")
-    level, message, values = probe.wait_backend(lambda lv, m, v: lv == 2)
-    assert message.startswith("link lost: no SAMPLE for 0.2")
     end = board.wait_event("stall_end", after=stalled["t"])
-    _, _, values = probe.wait_backend(lambda lv, m, v: lv == 0 and v["sessions"] != before["sessions"])
-    assert int(values["faults"]) == int(before["faults"]) + 1
-    assert int(values["reconnects"]) == int(before["reconnects"]) + 1
-    centre = re.fullmatch(r"SET_VALVES \[128, 128\] seq (\d+), first frame after: no SAMPLE for 0\.2\d+ s",
-                          values["last_centre"])
-    assert centre, values["last_centre"]
-    rx = [e for e in board.events() if e["event"] == "rx" and e["t"] >= end["t"]]
-    at = next(i for i, e in enumerate(rx) if e["seq"] == int(centre.group(1)))
-    assert rx[at]["type"] == "SET_VALVES" and rx[at]["counts"] == CENTRE
-    assert [e["type"] for e in rx[at + 1:]] == ["HELLO"]  # the centre, then the new session's HELLO
     hello = board.wait_event("hello", after=end["t"])
+    rx = [e for e in board.events() if e["event"] == "rx" and e["t"] >= end["t"]]  # ends with the HELLO
+    assert [e["type"] for e in rx[-2:]] == ["SET_VALVES", "HELLO"] and rx[-2]["counts"] == CENTRE, rx
+    centre = re.compile(rf"SET_VALVES \[128, 128\] seq {rx[-2]['seq']}, first frame after: no SAMPLE for "
+                        r"(\d+\.\d{3}) s")
+    _, _, values = since_status(probe, index, lambda lv, m, v: lv == 0 and centre.fullmatch(v["last_centre"]))
+    silence = float(centre.fullmatch(values["last_centre"]).group(1))
+    assert 0.2 <= silence < 0.5, values["last_centre"]  # never early; judged during the stall
+    errors = recovered(probe, before, index, values)
+    assert all(SILENCE_FAULT.fullmatch(m) for m in errors), errors
     released = board.wait_event("released", after=hello["t"])
     assert released["t"] - end["t"] < 2.0  # control resumes
     assert probe.track(50.0) == pytest.approx(50.0, abs=TOLERANCE)
@@ -273,11 +372,19 @@ def test_a_stall_centres_on_the_first_frame_after_the_fault_and_control_resumes(
 
 
 def test_an_unplug_then_replug_resumes_control_within_2_s_without_a_restart(graph):
+    """The pty vanishes for 1 s: the host reports the port it cannot open, and once it is back the
+    first frame the new board reads is the centre SET_VALVES, then the session resumes control.
+
+    Within 2 s of the replug on the board's clock: the host retries the port at least every
+    ``serial.backoff_max`` (1 s), and the handshake takes milliseconds, so the bound leaves the
+    scheduler about 1 s. Other faults meanwhile must be SAMPLE silences that the link recovered from.
+    """
     board, bringup, probe, pid = graph
     before = probe.backend()[2]
+    index = len(probe.diags["valve_driver: backend"])
     board.fault("unplug=1000")
     unplugged = board.wait_event("unplug")
-    _, message, _ = probe.wait_backend(lambda lv, m, v: lv == 2 and m.startswith("cannot open"))
+    _, message, _ = since_status(probe, index, lambda lv, m, v: lv == 2 and m.startswith("cannot open"))
     assert "a centre SET_VALVES will be the first frame" in message
     replug = board.wait_event("port", after=unplugged["t"])
     first = board.wait_event("rx", after=replug["t"])
@@ -285,22 +392,29 @@ def test_an_unplug_then_replug_resumes_control_within_2_s_without_a_restart(grap
     hello = board.wait_event("hello", after=replug["t"])
     released = board.wait_event("released", after=hello["t"])
     assert released["t"] - replug["t"] < 2.0
-    _, _, values = probe.wait_backend(lambda lv, m, v: lv == 0 and v["sessions"] != before["sessions"])
-    assert int(values["reconnects"]) == int(before["reconnects"]) + 1
+    _, _, values = since_status(probe, index, lambda lv, m, v: lv == 0
+                                and "first frame after reopening" in v["last_centre"])
     assert values["last_centre"].startswith("SET_VALVES [128, 128] seq ")
-    assert "first frame after reopening" in values["last_centre"]
+    errors = recovered(probe, before, index, values)
+    unplug = ("link lost: read error", "link lost: write error", "cannot flush", "cannot open")
+    assert all(SILENCE_FAULT.fullmatch(m) or m.startswith(unplug) for m in errors), errors
     assert probe.track(40.0) == pytest.approx(40.0, abs=TOLERANCE)
     assert alive(bringup, pid)
 
 
 def test_a_killed_valve_driver_leaves_the_board_to_centre_within_its_watchdog(graph):
+    """SIGKILL of the driver: the board trips at its watchdog timeout after the host's last frame.
+
+    The silence is the board's own timing (``silent_ms``, on the board's clock: the emulator runs its
+    timers at their due times however late its thread gets to them), so it is exactly the 200 ms.
+    """
     board, bringup, probe, pid = graph
     probe.setpoint.publish(Float64(data=70.0))
-    moving = board.wait_event("released")
+    last = board.events()[-1]["t"]  # the trip to judge comes after the kill
     os.kill(pid, signal.SIGKILL)
-    trip = board.wait_event("watchdog", after=moving["t"], timeout=5.0)
+    trip = board.wait_event("watchdog", after=last, timeout=10.0)
     assert trip["counts"] == CENTRE and trip["timeout_ms"] == 200
-    assert 200.0 <= trip["silent_ms"] < 250.0  # within the watchdog timeout, plus the board loop's latency
+    assert trip["silent_ms"] == 200.0
     bringup.wait_line(lambda line: "exited: /valve_driver with code -9" in line)
 
 
@@ -365,3 +479,81 @@ def test_bringup_serial_to_a_missing_port_stops_the_graph_and_exits_1(tmp_path):
     assert f"error: cannot open {port} at 115200 baud: [Errno 2] could not open port" in out
     assert "exited while starting: valve_driver" in out or "exited: /valve_driver with code 1" in out
     assert "all nodes up" not in out
+
+
+def test_a_host_io_thread_held_up_after_its_read_judges_the_link_by_what_arrived(tmp_path, monkeypatch):
+    """The backend's I/O thread held up for 300 ms just after a read that returned no whole frame (the
+    GIL or the scheduler of a loaded machine), in process against the emulator on a pty.
+
+    The board's samples of that time wait in the port and are read before the timers judge the link:
+    no 'no SAMPLE' judgement is ever made while the board was writing samples (each judgement of a
+    silence of X s at ``now`` has no SAMPLE written to the pty in the X s before ``now``), so this
+    hold-up is no link fault. The board, to which the host was silent for 300 ms, trips its watchdog:
+    that is the fail-safe working (the host did not feed it).
+    """
+    import serial
+
+    from spanmorph_ros.backends.serial import LinkState, SerialBackend, SerialParams
+    from spanmorph_ros.core.config import build
+    from spanmorph_ros.core.plant.rig import Rig, load_plant_params
+    from spanmorph_ros.mcu.emulator import Emulator
+
+    armed, held = threading.Event(), threading.Event()
+
+    class HeldUp(serial.Serial):
+        def read(self, size: int = 1) -> bytes:
+            data = super().read(size)
+            if armed.is_set() and not held.is_set() and size == 1:  # nothing was waiting before it
+                held.set()
+                time.sleep(0.3)
+            return data
+
+    monkeypatch.setattr(serial, "Serial", HeldUp)
+    plant = load_plant_params(CONFIG)
+    emu = Emulator(Rig(plant, seed=3), link=tmp_path / "board")
+    writes: list[float] = []  # monotonic time after each write of SAMPLEs to the pty
+    emu_write = emu._write
+
+    def write() -> None:
+        n = len(emu.written)
+        emu_write()
+        if len(emu.written) != n:
+            writes.append(time.monotonic())
+
+    emu._write = write
+    emu.start()
+    backend = SerialBackend(build(SerialParams, {"port": str(tmp_path / "board")}), plant.shoulder.valve.dac,
+                            100)
+    judged: list[tuple[float, float]] = []  # (now, silence) of each 'no SAMPLE' judgement
+    lost = backend._lost
+
+    def judge(port, reason: str, now: float) -> None:
+        if silence := re.fullmatch(r"no SAMPLE for ([\d.]+) s", reason):
+            judged.append((now, float(silence.group(1))))
+        lost(port, reason, now)
+
+    backend._lost = judge
+    backend.start(lambda: None)
+
+    def poll_until(done: Callable[[], bool], what: str) -> None:
+        deadline = time.monotonic() + 30.0  # a wait, not a bound
+        while not done():
+            assert time.monotonic() < deadline, f"{what} not reached; {backend.health()}"
+            backend.keepalive(0.1)  # as the driver's command check renews the feed lease
+            backend.poll()
+            time.sleep(0.005)
+    try:
+        poll_until(lambda: backend._state is LinkState.RUNNING, "a session")
+        began = time.monotonic()
+        armed.set()
+        poll_until(held.is_set, "the held-up read")
+        end = time.monotonic() + 0.6  # past the hold-up and one silence timeout
+        poll_until(lambda: time.monotonic() > end, "the end")
+    finally:
+        backend.close()
+        emu.stop()
+    trips = [e for e in emu.events if e.kind == "watchdog" and began <= e.t <= end]
+    wrong = [(now, silence) for now, silence in judged
+             if any(now - silence + 0.0005 < w < now for w in writes)]
+    assert not wrong, (wrong, backend.health().values)
+    assert trips, emu.events[-5:]  # the host wrote nothing for 300 ms: the board centred
