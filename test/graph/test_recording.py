@@ -1,6 +1,11 @@
 """Recording and replay on a real graph: recorder processes, SIGINT/SIGTERM/SIGKILL, the player.
 
 Set SPANMORPH_RECORD_SECONDS to publish longer than the default 3 s per rate.
+
+The traffic is published with the graph's publisher depth (``PUBLISH_DEPTH``). What the tests
+judge does not depend on the machine's load: what reached the recorder (acknowledged, or in the
+bag) against what it wrote, the recorder's CPU time against the traffic's duration, and the
+player's timing by its messages' source stamps.
 """
 
 import math
@@ -31,6 +36,7 @@ from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.verify import verify
 from spanmorph_ros.recording.writer import BagWriter, Topic
 from spanmorph_ros.ros import dds
+from spanmorph_ros.ros.topics import PUBLISH_DEPTH
 
 SECONDS = float(os.environ.get("SPANMORPH_RECORD_SECONDS", "3"))
 CLI = [sys.executable, "-m", "spanmorph_ros.cli"]
@@ -106,30 +112,80 @@ def wait_matched(publishers: list, count: int = 1, timeout: float = 15.0) -> Non
 
 
 def publish(node, traffic: list, scale: float, seconds: float, *, subscribers: int = 1,
-            at: dict[float, Callable[[], None]] | None = None) -> tuple[dict[str, int], float]:
-    """Publish every topic at scale x its rate on one absolute schedule, once ``subscribers`` have
-    matched; run the ``at`` actions at their times [s]. Returns the counts sent and the start time.
-    Without ``at`` it also waits until every subscriber acknowledged everything."""
-    pubs = [(node.create_publisher(typ, topic, 10), topic, rate * scale, make)
+            at: dict[float, Callable[[list, dict[str, int]], None]] | None = None, acked: bool = True,
+            recorded: Callable[[], int] | None = None, window: int = 0,
+            times: dict[str, list[int]] | None = None) -> tuple[dict[str, int], float]:
+    """Publish every topic at scale x its rate on one absolute schedule, with the graph's publisher
+    depth, once ``subscribers`` have matched; run the ``at`` actions at their times [s] (each is
+    given the publishers and the counts sent so far). With ``recorded`` (the messages in the bag so
+    far), at most ``window`` messages are ever sent and not yet in the bag: the schedule waits for
+    the recorder, so no queue can overflow however the machine schedules it. ``times`` gets each
+    message's publication time (``time.time_ns()``) per topic. Returns the counts sent and the start
+    time. With ``acked`` it also waits until every subscriber acknowledged everything."""
+    pubs = [(node.create_publisher(typ, topic, PUBLISH_DEPTH), topic, rate * scale, make)
             for topic, typ, rate, make, _ in traffic]
     wait_matched([p for p, *_ in pubs], count=subscribers)
     events = sorted((k / rate, i) for i, (_, _, rate, _) in enumerate(pubs)
                     for k in range(int(seconds * rate)))
     actions = sorted((at or {}).items())
     sent = {topic: 0 for _, topic, _, _ in pubs}
+    total = in_bag = 0
     start = time.monotonic()
     for when, i in events:
         while actions and actions[0][0] <= when:
-            actions.pop(0)[1]()
+            actions.pop(0)[1]([p for p, *_ in pubs], dict(sent))
         delay = start + when - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+        if recorded is not None and total - in_bag >= window:
+            deadline = time.monotonic() + 60.0  # a wait for the recorder, not a bound
+            while total - (in_bag := recorded()) >= window:
+                assert time.monotonic() < deadline, f"{in_bag} of {total} messages in the bag"
+                time.sleep(0.002)
         pub, topic, _, make = pubs[i]
+        if times is not None:
+            times.setdefault(topic, []).append(time.time_ns())
         pub.publish(make(sent[topic]))
         sent[topic] += 1
+        total += 1
     for pub, *_ in pubs:
-        assert at or pub.wait_for_all_acked(Duration(seconds=5))
+        assert not acked or pub.wait_for_all_acked(Duration(seconds=30))
     return sent, start
+
+
+class McapTail:
+    """The messages of an MCAP file being written, counted from the message index records that
+    follow each chunk (complete records only; opcode 0x07: channel id u16, then the records' length
+    u32, 16 bytes per message)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 8  # after the magic
+        self.count = 0
+
+    def messages(self) -> int:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+        except FileNotFoundError:
+            return 0
+        at = 0
+        while len(data) - at >= 9:
+            opcode, length = data[at], int.from_bytes(data[at + 1:at + 9], "little")
+            if len(data) - at - 9 < length:
+                break  # being written
+            if opcode == 0x07:
+                self.count += int.from_bytes(data[at + 11:at + 15], "little") // 16
+            at += 9 + length
+        self.offset += at
+        return self.count
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def ours(topic: str, msg: object) -> bool:
@@ -156,12 +212,40 @@ def stop(proc: subprocess.Popen, sig: int) -> int:
     return proc.wait(timeout=20)
 
 
+WINDOW = 500
+"""Most messages sent and not yet in the bag: half the recorder's queue (``qos_depth`` 1000 per
+topic) and of the publishers' history (``PUBLISH_DEPTH``), so neither can overflow."""
+
+
 @pytest.mark.parametrize("scale", [1.0, 10.0])
 def test_nothing_is_lost_at_graph_rates(node, tmp_path, spawn, scale):
+    """Every message of the graph's traffic at 1x and 10x its rates is recorded: counts, sequence
+    numbers without a gap, every decoded index; and the recorder sustains the rate.
+
+    On a loaded two-core machine the recorder can be given less CPU than the traffic needs, and a
+    backlog beyond its queue (1000 messages per topic, 1 s of a 1 kHz topic) is lost by KEEP_LAST:
+    measured beside two busy loops and other test runs, 105-540 of 3000 per 1 kHz topic, with the
+    recorder's receive lag at 0.6-1.3 s. So the test keeps at most WINDOW messages unrecorded (the
+    schedule waits for the bag, flushed every 0.05 s so that it shows the recorder's progress):
+    whatever reaches the recorder must be in the bag. On a quiet machine the window never binds.
+    That the recorder keeps up is judged on its CPU time, which the load does not stretch: for the
+    traffic it must stay under the traffic's duration (one core sustains the rate; measured at 10x:
+    about half of it).
+    """
     topics = [t for t, *_ in TRAFFIC]
-    rec = spawn([*CLI, "record", *topics, "-o", str(tmp_path / "bag")], "rec")
-    sent, _ = publish(node, TRAFFIC, scale, SECONDS)
+    rec = spawn([*CLI, "record", *topics, "-o", str(tmp_path / "bag"), "--flush-period", "0.05"], "rec")
+    tail = McapTail(tmp_path / "bag" / "bag_0.mcap")
+    cpu: list[float] = []  # the recorder's CPU time when the traffic starts, and once it is all in the bag
+    sent, _ = publish(node, TRAFFIC, scale, SECONDS, recorded=tail.messages, window=WINDOW,
+                      at={0.0: lambda pubs, sent: cpu.append(cpu_seconds(rec.pid))})
+    deadline = time.monotonic() + 60.0  # a wait
+    while tail.messages() < sum(sent.values()):
+        assert time.monotonic() < deadline, f"{tail.count} of {sum(sent.values())} messages in the bag"
+        time.sleep(0.01)
+    cpu.append(cpu_seconds(rec.pid))
     assert stop(rec, signal.SIGINT) == 0
+    used = cpu[1] - cpu[0]
+    assert used < SECONDS, f"{used:.2f} s of CPU for {SECONDS:g} s of traffic ({sum(sent.values())} messages)"
     report = verify(tmp_path / "bag")
     assert report.ok, report.problems
     counts = report.topic_counts()
@@ -180,33 +264,57 @@ def test_nothing_is_lost_at_graph_rates(node, tmp_path, spawn, scale):
     assert all(f"  {t}: {counts[t]}\n" in log for t in topics)
 
 
+def log_times(path: Path) -> dict[str, list[int]]:
+    """Log times [ns since the epoch: the recorder's receive times] per topic of a bag folder."""
+    out: dict[str, list[int]] = {}
+    for file in sorted(path.glob("*.mcap")):
+        with open(file, "rb") as f:
+            for _, channel, message in make_reader(f).iter_messages():
+                out.setdefault(channel.topic, []).append(message.log_time)
+    return out
+
+
 def test_signals_close_the_bag_and_sigkill_is_recoverable(node, tmp_path, spawn):
+    """SIGINT and SIGTERM close a valid bag: a gap-free prefix of the traffic up to the signal;
+    SIGKILL leaves files that ``bag recover`` turns into a valid bag, without touching them, losing
+    only what came shortly before the kill.
+
+    Judged by stamps, not by the schedule (which a loaded machine delays): every message published
+    more than 0.5 s before SIGINT / SIGTERM is in the bag, and the last one in it was received (its
+    log time) less than 0.5 s after the signal (delivery at 100 Hz takes milliseconds; the runner
+    looks at its stop flag every 50 ms); after SIGKILL, the first message not recovered was
+    published at most 1.0 s before the kill (flush_period 0.5 s, and as much again for the flush
+    timer on a loaded machine; docs/recording.md measured 0.19-0.46 s lost).
+    """
     topics = "/joints/state /rig/raw"
     rec_int = spawn([*CLI, "record", *topics.split(), "-o", str(tmp_path / "int")], "int")
     rec_term = spawn([*NODE, "--ros-args", "-r", "__node:=rec_term", "-p", f"output:={tmp_path / 'term'}",
                       "-p", f"topics:={topics}"], "term")
     rec_kill = spawn([*NODE, "--ros-args", "-r", "__node:=rec_kill", "-p", f"output:={tmp_path / 'kill'}",
                       "-p", f"topics:={topics}"], "kill")
-    sent_at: dict[str, float] = {}
+    signalled: dict[str, int] = {}  # time.time_ns() when the signal went
 
-    def signal_at(name: str, proc: subprocess.Popen, sig: int) -> Callable[[], None]:
-        def act() -> None:
+    def signal_at(name: str, proc: subprocess.Popen, sig: int) -> Callable[[list, dict[str, int]], None]:
+        def act(pubs: list, sent: dict[str, int]) -> None:
             proc.send_signal(sig)
-            sent_at[name] = time.monotonic()
+            signalled[name] = time.time_ns()
         return act
 
     traffic = [t for t in TRAFFIC if t[0] in topics.split()]
-    sent, start = publish(node, traffic, 1.0, 3.0, subscribers=3,
-                          at={1.0: signal_at("int", rec_int, signal.SIGINT),
-                              1.5: signal_at("term", rec_term, signal.SIGTERM),
-                              2.0: signal_at("kill", rec_kill, signal.SIGKILL)})
+    published: dict[str, list[int]] = {}
+    sent, _ = publish(node, traffic, 1.0, 3.0, subscribers=3, acked=False, times=published,
+                      at={1.0: signal_at("int", rec_int, signal.SIGINT),
+                          1.5: signal_at("term", rec_term, signal.SIGTERM),
+                          2.0: signal_at("kill", rec_kill, signal.SIGKILL)})
     assert (rec_int.wait(20), rec_term.wait(20), rec_kill.wait(20)) == (0, 0, -signal.SIGKILL)
     for name in ("int", "term"):
         report = verify(tmp_path / name)
         assert report.ok, (name, report.problems)
         for topic, got in decoded_indices(tmp_path / name).items():
-            expected = (sent_at[name] - start) * 100.0  # 100 Hz topics
-            assert got == list(range(len(got))) and abs(len(got) - expected) < 50, (name, topic, len(got))
+            before = sum(t < signalled[name] - 500_000_000 for t in published[topic])
+            assert got == list(range(len(got))) and len(got) >= before, (name, topic, len(got), before)
+        last = max(max(times) for times in log_times(tmp_path / name).values())
+        assert (last - signalled[name]) * 1e-9 < 0.5, (name, (last - signalled[name]) * 1e-9)
     before = sorted((p.name, p.stat().st_size) for p in (tmp_path / "kill").iterdir())
     assert not (tmp_path / "kill" / "metadata.yaml").exists()
     out = subprocess.run([*CLI, "bag", "recover", str(tmp_path / "kill")], capture_output=True, text=True)
@@ -214,10 +322,14 @@ def test_signals_close_the_bag_and_sigkill_is_recoverable(node, tmp_path, spawn)
     assert sorted((p.name, p.stat().st_size) for p in (tmp_path / "kill").iterdir()) == before
     recovered = tmp_path / "kill.recovered"
     assert verify(recovered).ok
-    for topic, got in decoded_indices(recovered).items():
-        published_before_kill = (sent_at["kill"] - start) * 100.0
-        assert got == list(range(len(got))), topic
-        assert published_before_kill - 100 <= len(got) <= published_before_kill + 5, (topic, len(got))
+    got = decoded_indices(recovered)
+    assert set(got) == set(topics.split())
+    for topic, indices in got.items():
+        killed = sum(t < signalled["kill"] for t in published[topic])  # published before the kill
+        assert indices == list(range(len(indices))) and len(indices) <= killed, (topic, len(indices), killed)
+        if len(indices) < killed:
+            lost = (signalled["kill"] - published[topic][len(indices)]) * 1e-9  # the first one lost
+            assert lost <= 1.0, (topic, lost)
     assert sent == {"/joints/state": 300, "/rig/raw": 300}
 
 
@@ -269,6 +381,17 @@ def collect(node, topics: dict[str, type], proc: subprocess.Popen, until: Callab
 
 
 def test_replay_keeps_recorded_timing_and_applies_remap(node, tmp_path, spawn):
+    """The player publishes the recorded messages (stamps unchanged) under the remapped name, on the
+    recorded timing: each message at its own log time's offset, so timing errors never add up.
+
+    Judged by the messages' source stamps (when the player published them), by a measure the
+    machine's load does not move: the earliest lateness among the last quarter of the messages
+    equals that among the first quarter within 2 ms. The player's deadlines come from the log
+    times, so a late wake-up delays that message only; a player sleeping from one message to the
+    next would add up its overshoots (tens of ms over 240 messages on a quiet machine). The
+    interval error itself (p99 0.4-0.9 ms quiet, docs/recording.md) is the scheduler's and is not
+    judged here.
+    """
     stamps = synthetic_bag(tmp_path / "bag")
     on_span = np.array([s for i, s in enumerate(stamps) if i % 5 != 4])
     proc = spawn([*CLI, "bag", "play", str(tmp_path / "bag"), "--topics", "/span/command",
@@ -282,11 +405,12 @@ def test_replay_keeps_recorded_timing_and_applies_remap(node, tmp_path, spawn):
         list(on_span)  # the recorded stamps, unchanged
     assert got["/other"] == []
     sent = np.array([t for t, _ in got["/replayed"]])
-    p99 = np.percentile(np.abs(np.diff(sent) - np.diff(on_span)), 99) * 1e-6  # ms
-    load, cores = os.getloadavg()[0], os.cpu_count() or 1
-    if p99 >= 2.0 and load > cores:  # the scheduler, not the player, sets the timing then
-        pytest.skip(f"p99 interval error {p99:.2f} ms at load average {load:.1f} on {cores} cores")
-    assert p99 < 2.0, f"p99 interval error {p99:.2f} ms"
+    late = (sent - sent[0]) - (on_span - on_span[0])  # [ns] each message's lateness, from the first's
+    quarter = len(late) // 4
+    drift = (late[-quarter:].min() - late[:quarter].min()) * 1e-6  # [ms]
+    p99 = np.percentile(np.abs(np.diff(sent) - np.diff(on_span)), 99) * 1e-6  # [ms] for the message
+    assert abs(drift) < 2.0, f"the replay drifted {drift:.2f} ms over {len(sent)} messages (p99 interval " \
+                             f"error {p99:.2f} ms)"
 
 
 def test_replay_publishes_clock_at_rate(node, tmp_path, spawn):
