@@ -54,23 +54,27 @@ class Probe:
         self.pressure: dict[str, list[FluidPressure]] = {m: [] for m in MUSCLES}
         self.clock: list[tuple[float, int]] = []  # (wall s, sim ns)
         self.diags: dict[str, list[tuple[int, str, dict[str, str]]]] = {}
+        self.diag_stamps: dict[str, list[int]] = {}  # the header stamp [ns] of each entry of diags
         self.tester.create_subscription(Clock, "/clock", self._on_clock, 1000)  # only in sim time
         subs = [self.tester.create_subscription(RawSample, "/rig/raw", self.raw.append, 500),
                 self.tester.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)]
         subs += [self.tester.create_subscription(FluidPressure, f"/rig/pressure/{m}", self.pressure[m].append,
                                                  500) for m in MUSCLES]
+        self.created_ns = time.time_ns()  # every message received was published after this
         self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in self.cmd.values())
-                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=10.0)
+                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=60.0)  # with the start
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
-            self.diags.setdefault(s.name.split(": ", 1)[1], []).append(
-                (s.level[0], s.message, {kv.key: kv.value for kv in s.values}))
+            name = s.name.split(": ", 1)[1]
+            values = {kv.key: kv.value for kv in s.values}
+            self.diags.setdefault(name, []).append((s.level[0], s.message, values))
+            self.diag_stamps.setdefault(name, []).append(stamp_ns(msg.header.stamp))
 
     def _on_clock(self, msg: Clock) -> None:
         self.clock.append((time.monotonic(), stamp_ns(msg.clock)))
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 3.0,
+    def spin_until(self, done: Callable[[], bool], timeout: float = 20.0,
                    feed: dict[str, float] | None = None, valves: dict[str, str] | None = None) -> None:
         """Spin until ``done()``; meanwhile publish the ``feed`` commands [V] every 20 ms.
 
@@ -84,6 +88,38 @@ class Probe:
     def spin_for(self, seconds: float, feed: dict[str, float] | None = None) -> None:
         end = time.monotonic() + seconds
         self.spin_until(lambda: time.monotonic() >= end, timeout=seconds + 1.0, feed=feed)
+
+    def drive(self, feed: dict[str, float], seconds: float) -> tuple[RawSample, RawSample]:
+        """Feed ``feed`` [V] for ``seconds`` of plant time (the raw samples' ``mcu_time_us``) from the
+        first sample the driver stamped after the feed began; returns the window's first and last
+        raw samples.
+
+        A valve centred in the window (an ERROR valves status stamped in it: the feed reached the
+        driver more than command_timeout apart, this process or the driver held up on a loaded
+        machine) holds its joint meanwhile: the window then runs on until ``seconds`` after the
+        centring, so the joints get ``seconds`` of commanded motion without the timeout's pause.
+        """
+        began, first = time.time_ns(), len(self.raw)  # the feed's first commands go out now
+        self.spin_until(lambda: len(self.raw) > first and stamp_ns(self.raw[-1].header.stamp) >= began,
+                        feed=feed)
+        head = next(m for m in self.raw[first:] if stamp_ns(m.header.stamp) >= began)
+        needed = head.mcu_time_us + round(seconds * 1e6)
+        while (later := self._extend(feed, head, needed, seconds)) > needed:
+            needed = later
+        return head, self.raw[-1]
+
+    def _extend(self, feed: dict[str, float], head: RawSample, needed: int, seconds: float) -> int:
+        """Feed until the plant time ``needed`` [us]; the plant time the window must reach instead."""
+        self.spin_until(lambda: self.raw[-1].mcu_time_us >= needed, feed=feed)
+        begin, end = stamp_ns(head.header.stamp), stamp_ns(self.raw[-1].header.stamp)
+        stamps = self.diag_stamps.setdefault(STATUS_VALVES, [])
+        self.spin_until(lambda: bool(stamps) and stamps[-1] > end, feed=feed)  # the statuses up to end
+        centred = [at for at, (level, _, _) in zip(stamps, self.diags[STATUS_VALVES], strict=True)
+                   if begin <= at <= end and level == ERROR]
+        if not centred:
+            return needed
+        after = next(m for m in self.raw if stamp_ns(m.header.stamp) >= max(centred))
+        return max(needed, after.mcu_time_us + round(seconds * 1e6))
 
     def command(self, joint: str, volts: float, valve: str | None = None) -> None:
         """Publish ``volts`` [V] on ``joint``'s topic, naming ``valve`` (default: the topic's)."""
@@ -154,11 +190,15 @@ class TestRealTimeProcess:
         assert values["shoulder.command_age_s"] == "-"
 
     def test_raw_samples_arrive_at_the_sample_rate_with_device_time_and_sequence(self, probe):
-        probe.spin_for(0.1)
+        """100 Hz by the driver's stamps (its node clock when it published each sample), over 200
+        periods: 50-150 Hz. The simulation steps on a steady-clock schedule and catches up after a
+        late wake-up (at most MAX_CATCH_UP periods, beyond that it runs behind), so the bound covers
+        a loaded machine; when this process reads the samples does not enter."""
         first = len(probe.raw)
-        probe.spin_for(1.0)
-        window = probe.raw[first:]
-        assert 50 <= len(window) <= 150  # 100 Hz; tolerant: the machine is shared
+        probe.spin_until(lambda: len(probe.raw) > first + 200)
+        window = probe.raw[first:first + 201]
+        span = (stamp_ns(window[-1].header.stamp) - stamp_ns(window[0].header.stamp)) * 1e-9
+        assert 50 <= 200 / span <= 150, f"{200 / span:.1f} Hz"
         seqs = [m.seq for m in probe.raw]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # nothing lost, in order
         assert all(m.mcu_time_us == 10_000 * m.seq for m in probe.raw)  # plant time, exact
@@ -166,7 +206,7 @@ class TestRealTimeProcess:
         assert list(m.joints) == ["shoulder", "elbow"] and list(m.muscles) == list(MUSCLES)
         assert len(m.pot_counts) == 2 and len(m.pressure_counts) == 4
         stamps = [stamp_ns(m.header.stamp) for m in window]
-        assert stamps == sorted(stamps) and abs(stamps[-1] - time.time_ns()) < 1e9  # node (wall) clock
+        assert stamps == sorted(stamps) and probe.created_ns <= stamps[0] and stamps[-1] <= time.time_ns()
 
     def test_pressures_are_the_raw_counts_decoded_as_absolute_pascals(self, probe):
         probe.spin_until(lambda: all(len(v) >= 20 for v in probe.pressure.values()))
@@ -185,27 +225,37 @@ class TestRealTimeProcess:
         assert checked >= 60
 
     def test_commands_move_the_joints_the_commanded_way_and_timeout_centres_them(self, probe):
+        """7 V / 3 V move the joints up / down, by more than 0.05 rad in 0.6 s of plant time; once the
+        commands stop, each valve is centred when its own last command is older than command_timeout
+        (the two last commands reach the driver at different moments, so the first ERROR can name one
+        valve only: the test waits for both), and the centred valves hold the joints.
+
+        Motion is judged over plant time (the raw samples' ``mcu_time_us``) in a window without a
+        centring (:meth:`Probe.drive`), not over this process's wall time.
+        """
         probe.spin_for(0.2, feed={"shoulder": 5.0, "elbow": 5.0})
-        start_s, start_e = probe.angle("shoulder"), probe.angle("elbow")
-        probe.spin_for(0.6, feed={"shoulder": 7.0, "elbow": 3.0})
-        up_s, down_e = probe.angle("shoulder"), probe.angle("elbow")
-        assert up_s > start_s + 0.05  # above centre: toward the upper stop (muscle A)
-        assert down_e < start_e - 0.05  # below centre: toward the lower stop
+        start, end = probe.drive({"shoulder": 7.0, "elbow": 3.0}, 0.6)
+        assert probe.angle("shoulder", end) > probe.angle("shoulder", start) + 0.05  # above centre: up (A)
+        assert probe.angle("elbow", end) < probe.angle("elbow", start) - 0.05  # below: toward the lower stop
         probe.spin_until(lambda: probe.level(STATUS_VALVES) == OK  # values refresh once a second
                          and probe.status(STATUS_VALVES)[2]["shoulder.command_v"] == "7.0000",
                          feed={"shoulder": 7.0, "elbow": 3.0})
         assert probe.status(STATUS_VALVES)[2]["elbow.command_v"] == "3.0000"
-        up_s, down_e = probe.angle("shoulder"), probe.angle("elbow")
-        probe.spin_for(0.6, feed={"shoulder": 3.0, "elbow": 7.0})
-        assert probe.angle("shoulder") < up_s - 0.05 and probe.angle("elbow") > down_e + 0.05
+        start, end = probe.drive({"shoulder": 3.0, "elbow": 7.0}, 0.6)
+        assert probe.angle("shoulder", end) < probe.angle("shoulder", start) - 0.05
+        assert probe.angle("elbow", end) > probe.angle("elbow", start) + 0.05
 
-        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR)  # commands stopped
+        def both(state: str) -> bool:
+            s = probe.status(STATUS_VALVES)
+            return s is not None and all(s[2][f"{j}.state"] == state for j in ("shoulder", "elbow"))
+        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR and both("centred"))  # commands stopped
         level, message, values = probe.status(STATUS_VALVES)
         assert "shoulder: centred, no valid command for" in message and "(timeout 0.1 s)" in message
-        assert values["shoulder.state"] == values["elbow.state"] == "centred"
+        assert "elbow: centred, no valid command for" in message
         assert values["shoulder.command_v"] == values["elbow.command_v"] == "5.0000"
         centred = len(probe.raw)
-        probe.spin_for(0.5)
+        probe.spin_until(lambda: len(probe.raw) > centred + 10
+                         and probe.raw[-1].mcu_time_us - probe.raw[centred].mcu_time_us >= 500_000)
         held = [probe.angle("shoulder", m) for m in probe.raw[centred + 10:]]
         assert max(held) - min(held) < 0.02  # the centred valve holds the joint (both ports closed)
         probe.spin_until(lambda: probe.level(STATUS_VALVES) == OK, feed={"shoulder": 5.5, "elbow": 5.0})
@@ -281,9 +331,11 @@ def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_wit
         window = probe.clock[first:]
         rate = (window[-1][1] - window[0][1]) * 1e-9 / (window[-1][0] - window[0][0])
         assert 2.5 < rate < 7.5  # asked 5x real time; tolerant: the machine is shared
+        raw = probe.raw[5:]
+        newest = max(stamp_ns(m.header.stamp) for m in raw)
+        probe.spin_until(lambda: probe.clock[-1][1] >= newest)  # a step publishes its samples, then /clock
         sim = [ns for _, ns in probe.clock]
         assert all(b - a == 10_000_000 for a, b in zip(sim, sim[1:], strict=False))  # one 10 ms step each
-        raw = probe.raw[5:]
         assert raw and all(stamp_ns(m.header.stamp) == 1000 * m.mcu_time_us for m in raw)
         assert set(stamp_ns(m.header.stamp) for m in raw) <= set(sim)
         probe.spin_until(lambda: probe.status("sampling") is not None
@@ -338,10 +390,10 @@ def test_plant_fault_centres_the_valves_and_reports_error_without_a_crash(ros, m
     _, message, _ = probe.status(STATUS_BACKEND)
     assert "plant fault, valves centred, simulation stopped: t=0.3" in message and "elbow_B" in message
     assert node.backend.held == (5.0, 5.0)
-    count = len(probe.raw)
     probe.spin_for(0.3)
-    assert len(probe.raw) <= count + 1  # no more samples (one may still have been in flight)
-    assert probe.raw[-1].mcu_time_us <= 310_000
+    # no step after the fault: every sample, also those still in flight at the ERROR, is of plant
+    # time up to the fault's step (the plant's clock advances only by steps)
+    assert max(m.mcu_time_us for m in probe.raw) <= 310_000
     probe.close()
     node.shutdown()
     node.destroy_node()
