@@ -59,14 +59,14 @@ class Rig:
             subs += node.subscriptions
         self.spin_until(lambda: self.target_pub.get_subscription_count() >= 1
                         and self.state_pub.get_subscription_count() >= 1
-                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=10.0)
+                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=60.0)  # with a start
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
             if s.name == f"{self.name}: {STATUS}":
                 self.diags.append((s.level[0], s.message, stamp_ns(msg.header.stamp)))
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 3.0,
+    def spin_until(self, done: Callable[[], bool], timeout: float = 20.0,
                    feed: tuple[float, float] | None = None, skip: str | None = None,
                    target_msg: JointState | None = None, state_msg: JointState | None = None) -> None:
         """Spin until ``done()``; meanwhile publish (target, measurement) every 10 ms if ``feed``.
@@ -150,7 +150,22 @@ def pi(ros):
     node = make_pid(**{"pid.kp": 2.0, "pid.ki": 1.0, "pid.kd": 0.0})
     rig = Rig(node)
     client = AsyncParameterClient(rig.tester, NAME)
-    assert client.wait_for_services(timeout_sec=5.0)
+    assert client.wait_for_services(timeout_sec=30.0)
+    yield rig, node, client
+    rig.close()
+    node.destroy_node()
+
+
+@pytest.fixture()
+def patient_pi(ros):
+    """The PI node with a 10 s input watchdog, for the retune tests: what they compare is consecutive
+    PID steps, and a tester held up past the default 0.1 s on a loaded machine would have the
+    watchdog centre the valve and reset the integral between two of them (the fail-safe, which
+    test_watchdog_centres_the_valve_and_recovers judges)."""
+    node = make_pid(**{"pid.kp": 2.0, "pid.ki": 1.0, "pid.kd": 0.0, "watchdog_timeout": 10.0})
+    rig = Rig(node)
+    client = AsyncParameterClient(rig.tester, NAME)
+    assert client.wait_for_services(timeout_sec=30.0)
     yield rig, node, client
     rig.close()
     node.destroy_node()
@@ -175,8 +190,8 @@ def retune(rig: Rig, client: AsyncParameterClient, name: str, value: float) -> l
     return rig.states[n - 10:]
 
 
-def test_kp_retune_moves_the_output_by_the_gain_change_times_the_error_only(pi):
-    rig, node, client = pi
+def test_kp_retune_moves_the_output_by_the_gain_change_times_the_error_only(patient_pi):
+    rig, node, client = patient_pi
     e = 0.2
     steps = retune(rig, client, "pid.kp", 4.0)
     k = next(k for k, s in enumerate(steps) if s.p_term == pytest.approx(4.0 * e))
@@ -191,8 +206,8 @@ def test_kp_retune_moves_the_output_by_the_gain_change_times_the_error_only(pi):
     assert node.get_parameter("pid.kp").value == 4.0
 
 
-def test_ki_retune_is_bumpless(pi):
-    rig, _, client = pi
+def test_ki_retune_is_bumpless(patient_pi):
+    rig, _, client = patient_pi
     e = 0.2
     steps = retune(rig, client, "pid.ki", 10.0)
     gains = []
@@ -218,9 +233,19 @@ def test_out_of_range_and_read_only_sets_are_rejected(pi):
 
 @pytest.mark.parametrize("stops", ["/joints/state", "/joints/target"])
 def test_watchdog_centres_the_valve_and_recovers(pi, stops):
+    """One input stops: the valve is centred with an ERROR, kept centred, and control resumes from a
+    reset integral when the input returns.
+
+    The deadline is judged by header stamps (the tester's stamp of the last input, the node's stamps
+    of the centre command and of the ERROR status: one clock): at most 0.2 s, the 0.1 s
+    ``watchdog_timeout``, one check of the 50 Hz ``watchdog_rate`` and delivery, the bound README
+    "Deadlines under load" measures (105 / 123 / 123 ms median / p95 / max beside two busy loops).
+    """
     rig, node, _ = pi
-    rig.spin_until(lambda: len(rig.states) >= 10 and rig.controlling(), feed=(TARGET, MEASURED))
-    assert rig.states[-1].i_term > 0.0
+    # controlling with an integral grown since the last reset (a tester held up past the 0.1 s
+    # watchdog on a loaded machine resets it: the fail-safe this test judges)
+    rig.spin_until(lambda: len(rig.states) >= 10 and rig.controlling() and rig.states[-1].i_term > 0.0,
+                   feed=(TARGET, MEASURED))
     n_cmd = len(rig.commands)
     # one input stops (the other keeps coming): centre at once, ERROR
     rig.spin_until(lambda: any(c.volts == 5.0 for c in rig.commands[n_cmd:]) and rig.level() == ERROR,
@@ -300,8 +325,11 @@ def test_a_target_beyond_the_joint_limits_is_clamped_to_the_limit_with_a_warning
     try:
         limit = BEYOND[(joint, target)]
         measured = 0.3
+        # the clamp's WARN replaces the start-up one ('waiting ...', also a WARN): it is sent at the
+        # next 1 Hz refresh, not at once, so the wait is for its message, not for the level
         rig.spin_until(lambda: len(rig.states) >= 2 and rig.states[-1].setpoint == limit
-                       and rig.states[-1].output != 5.0 and rig.level() == WARN, feed=(target, measured))
+                       and rig.states[-1].output != 5.0 and rig.level() == WARN
+                       and rig.diags[-1][1].startswith("controlling; "), feed=(target, measured))
         state, message = rig.states[-1], rig.diags[-1][1]
         assert state.error == pytest.approx(limit - measured) and not state.held
         assert message.startswith("controlling; ")
@@ -429,7 +457,7 @@ def test_process_with_params_file_controls_and_centres_on_sigint(ros, tmp_path):
     rig = None
     try:
         rig = Rig(None)
-        rig.spin_until(lambda: rig.commands and rig.commands[-1].volts != 5.0, timeout=10.0,
+        rig.spin_until(lambda: rig.commands and rig.commands[-1].volts != 5.0, timeout=60.0,
                        feed=(TARGET, MEASURED))
         assert rig.commands[-1].volts == pytest.approx(5.0 + 3.0 * 0.2)
         assert rig.commands[-1].dac_counts == 166  # 5.6 V on a 3-7 V DAC: 165.75

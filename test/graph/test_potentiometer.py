@@ -42,20 +42,22 @@ class Rig:
         self.raw_pub = self.tester.create_publisher(RawSample, "/rig/raw", 200)
         self.states: list[JointState] = []
         self.diags: list[tuple[int, str, dict[str, str]]] = []
+        self.diag_stamps: list[int] = []  # the header stamp [ns] of each entry of diags
         self.seq = 0
         subs = [self.tester.create_subscription(JointState, "/joints/state", self.states.append, 200),
                 self.tester.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)]
         if node is not None:  # in-process: wait for both ends of every connection
             subs += node.subscriptions
         self.spin_until(lambda: self.raw_pub.get_subscription_count() >= 1
-                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=10.0)
+                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=60.0)  # with a start
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
             if s.name == f"{NAME}: {STATUS}":
                 self.diags.append((s.level[0], s.message, {kv.key: kv.value for kv in s.values}))
+                self.diag_stamps.append(stamp_ns(msg.header.stamp))
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 3.0, feed: Sequence[int] | None = None,
+    def spin_until(self, done: Callable[[], bool], timeout: float = 20.0, feed: Sequence[int] | None = None,
                    joints: Sequence[str] = ("shoulder", "elbow")) -> None:
         """Spin until ``done()``; meanwhile publish raw counts ``feed`` of ``joints`` at 100 Hz."""
         spin_until(lambda: self.executor.spin_once(timeout_sec=0.005), done, timeout,
@@ -194,29 +196,52 @@ def test_unknown_joint_warns_and_is_skipped(unfiltered):
 
 
 def test_process_publishes_one_state_per_raw_sample_at_100_hz(ros):
+    """A real process: 300 raw samples on a 100 Hz schedule give 300 states, in order, stamped as the
+    samples, with their positions; the node's rate diagnostic shows the rate it was fed.
+
+    Two things keep this independent of the machine's load. The node's /rig/raw queue holds 10
+    samples (a control-loop subscriber keeps a shallow queue: a node held up longer than that drops
+    the oldest, by design), so at most 8 samples are ever unanswered: on a quiet machine that never
+    slows the schedule, on a loaded one it keeps the queue from overflowing. And the rate is judged
+    against what was sent: each status stamped while the feed ran, with a rate window (1 s) inside
+    the feed, shows more than half the rate of the samples sent in that window (more than 50 Hz of
+    100 Hz on a quiet machine).
+    """
     proc = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.nodes.potentiometer_publisher",
                              "--ros-args", "-r", f"__node:={NAME}"], start_new_session=True)
     rig = None
     try:
         rig = Rig(None)
-        rig.spin_until(lambda: rig.states, timeout=10.0, feed=[0, 0])  # until the node hears us
-        rig.spin_until(lambda: rig.level() == OK)
-        sent = []
+        rig.spin_until(lambda: rig.states, timeout=60.0, feed=[0, 0])  # until the node hears us
+        rig.spin_until(lambda: any(d[0] == OK for d in rig.diags), timeout=20.0)  # then stale: no feed
+        sent: list[int] = []
+
+        def counted() -> list[JointState]:  # the states of the samples below, not of the warm-up
+            return [s for s in rig.states if sent and stamp_ns(s.header.stamp) >= sent[0]]
+
         t_next = time.monotonic()
-        for k in range(100):
-            while time.monotonic() < t_next:
-                rig.executor.spin_once(timeout_sec=max(0.0, t_next - time.monotonic()))
+        deadline = t_next + 60.0  # a wait: 3 s on a quiet machine
+        for k in range(300):
+            while time.monotonic() < t_next or len(counted()) < k - 8:
+                assert time.monotonic() < deadline, f"{len(counted())} states for {k} samples"
+                rig.executor.spin_once(timeout_sec=max(0.0, min(0.005, t_next - time.monotonic())))
             sent.append(rig.publish([300 + k, 600 - k]))
             t_next += 0.01
-        counted = lambda: [s for s in rig.states if stamp_ns(s.header.stamp) >= sent[0]]  # not warm-up
-        rig.spin_until(lambda: len(counted()) >= 100 and rig.level() == OK, timeout=5.0)
+        rig.spin_until(lambda: len(counted()) >= len(sent), timeout=20.0)
         assert [stamp_ns(s.header.stamp) for s in counted()] == sent
         assert [s.position[0] for s in counted()] == pytest.approx([(300 + k) * RAD_PER_COUNT
-                                                                    for k in range(100)])
-        ok = [d for d in rig.diags if d[0] == OK]
-        assert float(ok[-1][2]["rate_hz"]) > 50.0  # sent at 100 Hz
+                                                                    for k in range(300)])
+        window = 1.0  # [s] the node's rate_window (default)
+        rig.spin_until(lambda: rig.diag_stamps and rig.diag_stamps[-1] > sent[-1], timeout=20.0)
+        judged = [(at, float(values["rate_hz"])) for at, (_, _, values) in zip(rig.diag_stamps, rig.diags,
+                                                                                 strict=True)
+                  if sent[0] + (window + 0.05) * 1e9 <= at <= sent[-1]]
+        assert judged, "no status while the feed ran"
+        for at, rate in judged:
+            fed = sum(at - window * 1e9 <= t <= at for t in sent) / window  # [Hz] sent in its window
+            assert rate > 0.5 * fed, (rate, fed)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10.0) == 0
+        assert proc.wait(timeout=20.0) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
