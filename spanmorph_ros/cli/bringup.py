@@ -91,9 +91,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str]) -> list[str]:
     """Print each node as it appears in the graph; return those that never did.
 
-    A node that exits meanwhile is printed once and added to ``reported``.
+    The valve driver counts as up once it has also reported its backend on /diagnostics: its node
+    joins the graph before the backend reaches the rig (a serial port that cannot be opened ends it
+    then). A node that exits meanwhile is printed once and added to ``reported``.
     """
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
@@ -101,6 +104,10 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
 
     dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     observer = Node("spanmorph_bringup")
+    reporting: set[str] = set()  # nodes whose backend status came: "<node>: backend"
+    observer.create_subscription(DiagnosticArray, "/diagnostics", lambda m: reporting.update(
+        s.name.partition(": ")[0] for s in m.status if s.name.endswith(": backend")), 50)
+    gated = {spec.name for spec in (c.spec for c in sup.children) if spec.module == "valve_driver"}
     t0 = time.monotonic()
     missing = list(names)
     try:
@@ -109,6 +116,7 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
             report_exits(sup, reported, STARTING_EXIT)
             missing = [n for n in missing if n not in reported]
             present = {n for n, _ns in observer.get_node_names_and_namespaces()}
+            present -= gated - reporting
             for name in [n for n in missing if n in present]:
                 child = next(c for c in sup.children if c.spec.name == name)
                 print(f"[bringup] up: /{name} (pid {child.proc.pid}) after {time.monotonic() - t0:.1f} s",
