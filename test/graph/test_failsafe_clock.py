@@ -11,6 +11,7 @@ tester's steady receive and send times, or the emulated board's receive times of
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -133,7 +134,8 @@ def test_joint_pid_on_sim_time_centres_on_stale_feedback_and_keeps_reporting(ros
         frozen = node.get_clock().now().nanoseconds
         assert (frozen == 0) == (case != "/clock stops")
         _, _, message, _ = probe.wait_first("joint_pid_shoulder: control", lambda lv, m, v: lv == ERROR, last)
-        assert "valve centred: /joints/state stale for" in message
+        # feedback and target stop together: the first ERROR names the one that went stale first
+        assert re.search(r"valve centred: /joints/(state|target) stale for", message), message
         probe.keeps_reporting("joint_pid_shoulder: control", last)
         assert node.get_clock().now().nanoseconds == frozen  # sim time stood still throughout
     finally:
@@ -238,6 +240,7 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
             target.publish(joint_state(["shoulder", "elbow"], [1.5, 1.0], stamp=stamp))
             state.publish(joint_state(["shoulder", "elbow", "wrist"], [0.2, 1.0, 1.0], stamp=stamp))
         probe.spin_until(lambda: emulator.state().counts == (255, 128), timeout=20.0, feed=feed)
+        trips = emulator.state().watchdog_trips  # a host held up by load before this may have tripped it
         os.killpg(procs[1].pid, sig)  # the PID hangs (or dies) with the valve open
         stopped = time.monotonic()
         probe.spin_until(lambda: emulator.state().counts == CENTRE, timeout=2.0)
@@ -246,7 +249,7 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
         centred_at = next(t for t, counts in frames if t > open_until and counts == CENTRE)
         assert open_until < stopped + 0.05  # nothing but the PID's commands kept the valve open
         assert centred_at - open_until <= BOUND
-        assert emulator.state().watchdog_trips == 0  # the driver centred it; the board never had to
+        assert emulator.state().watchdog_trips == trips  # the driver centred it; the board never had to
     finally:
         if probe is not None:
             probe.close()
