@@ -267,7 +267,13 @@ class SerialBackend(Backend):
         return out
 
     def close(self) -> None:
-        """Stop the I/O thread: it writes a centre SET_VALVES, then closes the port."""
+        """Stop the I/O thread: it writes a centre SET_VALVES, then closes the port.
+
+        ``notify`` is dropped first: the node destroys what it triggers (a guard condition) right
+        after, and a trigger from this thread racing that destruction crashes rcl (SIGSEGV in
+        ``rcl_trigger_guard_condition``, ros2/rclpy#215), also when the join below times out.
+        """
+        self._notify = lambda: None
         self._stop.set()
         self._wake()
         if self._thread is not None:

@@ -24,7 +24,8 @@ Stopping has two parts:
   default action (terminate) is restored then. SIGINT stays ignored: a terminal's Ctrl-C under
   ``ros2 launch`` reaches a node twice (to the process group, then from launch).
 
-``kill -USR1 PID`` prints the stacks at any time.
+``kill -USR1 PID`` prints the stacks at any time; a fatal signal (SIGSEGV, SIGABRT) prints them before
+the process dies.
 """
 
 from __future__ import annotations
@@ -115,6 +116,7 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     Discovery and sockets stay on loopback unless the environment widens the range explicitly
     (:func:`spanmorph_ros.ros.dds.init`).
     """
+    faulthandler.enable(all_threads=True)  # a crash (SIGSEGV, SIGABRT...) in native code prints the stacks
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where is it stuck?
     dds.init(args=list(sys.argv if args is None else args), signal_handler_options=SignalHandlerOptions.NO)
     context = get_default_context()

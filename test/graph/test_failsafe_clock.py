@@ -255,4 +255,5 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
             probe.close()
         codes = [stop(p) for p in procs]
         emulator.stop()
-    assert codes == [0, -signal.SIGKILL if sig == signal.SIGKILL else 0]  # driver, PID
+    expected = [0, -signal.SIGKILL if sig == signal.SIGKILL else 0]  # driver, PID
+    assert codes == expected, procs[0].stdout.read().decode(errors="replace")[-4000:]  # the driver's log

@@ -334,6 +334,25 @@ def test_close_sends_a_centre_last_and_stops_the_thread(rig):
     assert driver.backend.health().message == f"closed {rig.link}"
 
 
+def test_once_closed_the_backend_never_notifies_the_node(rig):
+    """The node destroys its guard condition after close(); a late report of an I/O thread still
+    inside a read (join timed out) must not trigger it (SIGSEGV in rcl, seen once as exit -11)."""
+    rig.emulator()
+    calls = []
+    backend = SerialBackend(build(SerialParams, {"port": str(rig.link)}), DAC_PARAMS, 100)
+    backend.start(lambda: calls.append(time.monotonic()))
+    deadline = time.monotonic() + 5.0
+    while backend._state is not LinkState.RUNNING:
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    assert calls  # the session's start and its samples notified
+    backend.close()
+    closed = len(calls)
+    backend._report("a read that returned after the join timed out")  # the I/O thread's path to notify
+    backend._fault("the port went while closing")
+    assert len(calls) == closed
+
+
 @pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None, reason="needs a C compiler")
 def test_the_reference_firmware_core_on_a_pty_speaks_with_the_backend(tmp_path):
     build = tmp_path / "firmware"
