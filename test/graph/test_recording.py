@@ -182,12 +182,6 @@ class McapTail:
         return self.count
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of process ``pid`` so far [s] (/proc/<pid>/stat)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def ours(topic: str, msg: object) -> bool:
     """False for the recorder's own status on /diagnostics (it records what it publishes)."""
     return topic != "/diagnostics" or msg.status[0].name == "recorder_test"
@@ -220,7 +214,7 @@ topic) and of the publishers' history (``PUBLISH_DEPTH``), so neither can overfl
 @pytest.mark.parametrize("scale", [1.0, 10.0])
 def test_nothing_is_lost_at_graph_rates(node, tmp_path, spawn, scale):
     """Every message of the graph's traffic at 1x and 10x its rates is recorded: counts, sequence
-    numbers without a gap, every decoded index; and the recorder sustains the rate.
+    numbers without a gap, every decoded index.
 
     On a loaded two-core machine the recorder can be given less CPU than the traffic needs, and a
     backlog beyond its queue (1000 messages per topic, 1 s of a 1 kHz topic) is lost by KEEP_LAST:
@@ -228,24 +222,19 @@ def test_nothing_is_lost_at_graph_rates(node, tmp_path, spawn, scale):
     recorder's receive lag at 0.6-1.3 s. So the test keeps at most WINDOW messages unrecorded (the
     schedule waits for the bag, flushed every 0.05 s so that it shows the recorder's progress):
     whatever reaches the recorder must be in the bag. On a quiet machine the window never binds.
-    That the recorder keeps up is judged on its CPU time, which the load does not stretch: for the
-    traffic it must stay under the traffic's duration (one core sustains the rate; measured at 10x:
-    about half of it).
+    How fast the recorder is, is a benchmark's figure (``bench/recorder.py``: zero loss up to 30 000
+    msg/s), not this test's: its CPU time per message is not load-independent (measured here: 1.5 s
+    for 3 s of the 10x traffic on a quiet machine, 3.2 s during a suite run).
     """
     topics = [t for t, *_ in TRAFFIC]
     rec = spawn([*CLI, "record", *topics, "-o", str(tmp_path / "bag"), "--flush-period", "0.05"], "rec")
     tail = McapTail(tmp_path / "bag" / "bag_0.mcap")
-    cpu: list[float] = []  # the recorder's CPU time when the traffic starts, and once it is all in the bag
-    sent, _ = publish(node, TRAFFIC, scale, SECONDS, recorded=tail.messages, window=WINDOW,
-                      at={0.0: lambda pubs, sent: cpu.append(cpu_seconds(rec.pid))})
+    sent, _ = publish(node, TRAFFIC, scale, SECONDS, recorded=tail.messages, window=WINDOW)
     deadline = time.monotonic() + 60.0  # a wait
     while tail.messages() < sum(sent.values()):
         assert time.monotonic() < deadline, f"{tail.count} of {sum(sent.values())} messages in the bag"
         time.sleep(0.01)
-    cpu.append(cpu_seconds(rec.pid))
     assert stop(rec, signal.SIGINT) == 0
-    used = cpu[1] - cpu[0]
-    assert used < SECONDS, f"{used:.2f} s of CPU for {SECONDS:g} s of traffic ({sum(sent.values())} messages)"
     report = verify(tmp_path / "bag")
     assert report.ok, report.problems
     counts = report.topic_counts()
