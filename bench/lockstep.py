@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -50,10 +51,13 @@ def run(extra: list[str], seconds: float, logs: Path, busy: int = 0) -> tuple[fl
         (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), 1000)
     node.create_subscription(JointState, "/joints/state", lambda m: states.__setitem__(
         m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, tuple(m.position)), 1000)
+    executor = EventsExecutor()  # the graph's executor (spanmorph_ros.ros.runner): it keeps up at 4x and more
+    executor.add_node(node)
     try:
         while proc.poll() is None:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)
     finally:
+        executor.shutdown()
         node.destroy_node()
         for loop in loops:
             loop.kill()

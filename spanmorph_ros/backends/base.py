@@ -13,7 +13,8 @@ parameters, read-only while it runs) and builds the backend; :data:`BACKENDS` ma
 Threading: the node calls every method from its executor thread. ``notify`` (given to
 :meth:`Backend.start`) may be called from any thread, e.g. a serial reader thread that has
 queued samples or lost the connection; the node then calls :meth:`Backend.poll` and
-:meth:`Backend.health` soon after.
+:meth:`Backend.health` soon after. A :class:`HostTimedBackend` calls it only from
+:meth:`HostTimedBackend.tick`, in the node's thread.
 
 Timing: a :class:`HostTimedBackend` (the simulation) produces a sample only when the node calls
 :meth:`HostTimedBackend.tick`, once per sample period on the node's schedule; any other backend

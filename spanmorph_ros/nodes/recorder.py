@@ -198,7 +198,7 @@ def run_recorder(defaults: RecordOptions | None = None, args: Sequence[str] | No
         made.append(Recorder(defaults))
         return made[0]
 
-    code = run(make, args)
+    code = run(make, args, events=False)  # raw subscriptions with message info: not on the EventsExecutor
     return code or (made[0].exit_code if made else 0)
 
 

@@ -174,8 +174,10 @@ class ValveDriver(Node):
                                      lambda msg, j=joint: self._on_command(j, msg), 10)
         self._samples = 0
         self._window = (self._steady.now().nanoseconds, 0, 0)  # (steady ns, samples, sim ns) at its start
-        self._wake = self.create_guard_condition(self._service)
-        self.backend.start(self._wake.trigger)
+        if self._sim is not None:  # it notifies from tick(), in this thread: its samples go out from _advance
+            self.backend.start(self._report_backend)
+        else:  # a thread of the backend's notifies: hand over to the executor
+            self.backend.start(self.create_guard_condition(self._service).trigger)
         self._steps = 0  # host-timed backend: steps taken, and the schedule's (steady ns, steps) origin
         self._anchor = (0, 0)
         self._step_timer = self._start_stepping()

@@ -24,6 +24,13 @@ Stopping has two parts:
   default action (terminate) is restored then. SIGINT stays ignored: a terminal's Ctrl-C under
   ``ros2 launch`` reaches a node twice (to the process group, then from launch).
 
+The executor is rclpy's EventsExecutor (``rclpy.experimental``, C++), unless the node has a guard
+condition (valve_driver with the serial backend) or asks for the SingleThreadedExecutor (the
+recorder: raw subscriptions whose callbacks take the message info); Jazzy's EventsExecutor supports
+neither. Its per-callback cost is what bounds the lockstep graph's speed: with the
+SingleThreadedExecutor, which rebuilds its wait set in Python at every wake, the lockstep closed loop
+ran at 1.55x real time on 2 cores, with the EventsExecutor at 4.5x (``bench/lockstep.py``).
+
 ``kill -USR1 PID`` prints the stacks at any time; a fatal signal (SIGSEGV, SIGABRT) prints them before
 the process dies.
 """
@@ -41,7 +48,8 @@ from types import FrameType
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import get_default_context
@@ -50,7 +58,7 @@ from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.graph.parameters import check_overrides
 from spanmorph_ros.ros import dds
 
-__all__ = ["SHUTDOWN_GRACE", "SPIN_SLICE", "run"]
+__all__ = ["SHUTDOWN_GRACE", "SPIN_SLICE", "executor_for", "run"]
 
 SPIN_SLICE = 0.05
 """Longest time between two looks at the stop flag [s]: bounds the reaction to SIGINT/SIGTERM."""
@@ -103,8 +111,10 @@ class _StopDeadline:
             faulthandler.cancel_dump_traceback_later()
 
 
-def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+def run(make_node: Callable[[], Node], args: Sequence[str] | None = None, events: bool = True) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, then call its ``shutdown()`` hook.
+
+    ``events`` False: spin it on the SingleThreadedExecutor (:func:`executor_for`).
 
     A signal that arrives while the node is being built ends the run right after construction.
 
@@ -125,11 +135,12 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     signal.signal(signal.SIGTERM, stop)
     deadline = _StopDeadline()
     node: Node | None = None
-    executor = SingleThreadedExecutor()
+    executor: Executor | None = None
     code = 0
     try:
         node = make_node()
         check_overrides(node)  # a key in its params files that no node declares is an error, not ignored
+        executor = executor_for(node, events)
         executor.add_node(node)
         while not stop.set and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_SLICE)
@@ -150,7 +161,12 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     return code
 
 
-def _teardown(node: Node | None, executor: SingleThreadedExecutor, context: Context) -> None:
+def executor_for(node: Node, events: bool = True) -> Executor:
+    """The EventsExecutor if ``events`` and the node has no guard condition, else SingleThreadedExecutor."""
+    return EventsExecutor() if events and next(node.guards, None) is None else SingleThreadedExecutor()
+
+
+def _teardown(node: Node | None, executor: Executor | None, context: Context) -> None:
     """The node's ``shutdown()`` hook, then its ROS entities, the executor and the ROS context."""
     try:
         hook = getattr(node, "shutdown", None)
@@ -159,6 +175,7 @@ def _teardown(node: Node | None, executor: SingleThreadedExecutor, context: Cont
     finally:
         if node is not None:
             node.destroy_node()
-        executor.shutdown()  # before the context goes: a later Executor.__del__ would find it destroyed
+        if executor is not None:
+            executor.shutdown()  # before the context goes: a later Executor.__del__ would find it destroyed
         rclpy.try_shutdown()
         context.destroy()  # rcl/rmw context fini, DDS participant: here, not in the interpreter's GC
