@@ -7,7 +7,8 @@
   <maintainer email="rig@spanmorph.invalid">spanmorph developers</maintainer>
   <license>Apache-2.0</license>
 
-  <depend>rclpy</depend>
+  <!-- 7.1.4: the first Jazzy rclpy with rclpy.experimental.events_executor (spanmorph_ros/ros/runner.py) -->
+  <depend version_gte="7.1.4">rclpy</depend>
   <depend>std_msgs</depend>
   <depend>sensor_msgs</depend>
   <depend>geometry_msgs</depend>
