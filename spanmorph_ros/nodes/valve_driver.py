@@ -24,7 +24,9 @@ start-up handshake: nodes that join late see it, and none of it is a stale step)
 ``sim.lockstep_hold`` holds the plant until it is set false: before its first step, or where it is.
 In lockstep /clock goes out every ``sim.lockstep_clock_period`` of sim time (and at the first and
 the last step): the nodes take their timing from the stamps, and each /clock wakes every node.
-``sim.end_time`` stops the stepping at that sim time: the plant holds, /clock stops.
+``sim.end_time`` stops the stepping at that sim time: the plant holds, and /clock repeats that time
+every ``END_CLOCK_PERIOD`` of wall time (as a paused Gazebo's does), so an observer that subscribes
+late (bringup's ``--duration`` watch) still learns that the run has ended.
 
 Safety: a valve whose last valid command is older than ``command_timeout`` is centred (5 V)
 with an ERROR diagnostic (published at once), and recovers with the next valid command (refused
@@ -80,6 +82,8 @@ STATUS_BACKEND, STATUS_SAMPLING, STATUS_VALVES = "backend", "sampling", "valves"
 """Names of this node's diagnostic statuses (shown as ``<node name>: <status>``)."""
 HANDSHAKE_PERIOD = 0.1
 """Lockstep: period of the wall-clock check of the step bound, and of the start-up handshake [s]."""
+END_CLOCK_PERIOD = 1.0
+"""Wall time [s] between repeats of the end time on /clock while the plant holds at ``sim.end_time``."""
 REFRESH_PERIOD = 1.0
 """Steady-clock period of the diagnostic refresh and of the rate measurement [s]."""
 MAX_CATCH_UP = 10
@@ -311,7 +315,14 @@ class ValveDriver(Node):
         if not self._end_logged:
             self._end_logged = True
             self.get_logger().info(f"sim.end_time {end:g} s reached: the plant holds")
+            if self._clock_pub is not None:
+                self.create_timer(END_CLOCK_PERIOD, self._repeat_end_clock, clock=self._steady)
         return True
+
+    def _repeat_end_clock(self) -> None:
+        """Publish the end time on /clock again: late subscribers learn where the run stopped."""
+        assert self._clock_pub is not None
+        self._clock_pub.publish(ClockMsg(clock=ns_stamp(self._sim_ns)))
 
     def _advance(self) -> None:
         """Step the host-timed backend one period: watchdog check, plant step, /clock, samples."""

@@ -346,6 +346,25 @@ def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_wit
     assert code == 0, proc.stdout.read().decode()
 
 
+def test_at_sim_end_time_the_plant_holds_and_a_late_subscriber_still_gets_the_end_time(ros):
+    # bringup --duration watches /clock for the end; at 3x-5x real time a short run can end before
+    # its subscription matches: the held plant repeats its time, so the end cannot be missed
+    proc = start("sim.publish_clock:=true", "sim.real_time_factor:=5.0", "use_sim_time:=true",
+                 "sim.end_time:=0.5")
+    try:
+        first = Probe()
+        first.spin_until(lambda: bool(first.clock) and first.clock[-1][1] == 500_000_000)
+        first.close()
+        late = Probe()  # subscribes while the plant holds
+        late.spin_until(lambda: len(late.clock) >= 2)
+        assert {ns for _, ns in late.clock} == {500_000_000}
+        assert all(m.mcu_time_us <= 500_000 for m in late.raw)  # no step after the end
+        late.close()
+    finally:
+        code = stop(proc)
+    assert code == 0, proc.stdout.read().decode()
+
+
 def test_invalid_plant_parameters_fail_the_process_with_one_line():
     proc = start("plant.supply_pressure:=9.0e5")
     out = proc.communicate(timeout=20)[0].decode()
