@@ -7,7 +7,8 @@ The microcontroller drives each MPYE valve through an 8-bit DAC [P]. Code ``c`` 
 so 8 bits over 0-10 V step 39.2 mV, over a 4 V span 15.7 mV. A command is clipped to
 [u_lo, u_hi] and rounded to the nearest code (halves upward). Note that with an odd number of
 steps (255) the 5 V centre of a span symmetric about 5 V lies between two codes: 5 V over 0-10 V
-becomes code 128 = 5.0196 V, inside the valve's overlap (model.md 2.3, s_db = 0.1 V).
+becomes code 128 = 5.0196 V, inside the valve's overlap (docs/model.md 2.3: s_db = 0.02 of the
+stroke, a ±0.1 V overlap).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Avian span mapping (paper eqs 18 and 19, model.md §3): span % -> tip target.
+"""Avian span mapping (paper eqs 18 and 19, docs/model.md §3): span % -> tip target.
 
 With x the span in % of the maximum semi-span:
 

@@ -15,7 +15,7 @@ from spanmorph_ros.core.dac import Dac, DacCodeError, DacParams
 def test_default_is_8_bits_over_0_to_10_volts():
     dac = Dac(DacParams())
     assert dac.top == 255
-    assert dac.step == pytest.approx(0.0392, abs=5e-5)  # model.md 2.3: 39.2 mV per step over 10 V
+    assert dac.step == pytest.approx(0.0392, abs=5e-5)  # docs/model.md 2.3: 39.2 mV per step over 10 V
     assert dac.code(0.0) == 0 and dac.code(10.0) == 255
     assert dac.volts(0) == 0.0 and dac.volts(255) == 10.0
 

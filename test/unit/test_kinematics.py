@@ -1,4 +1,4 @@
-"""Forward/inverse kinematics of the 3-link wing (Table 1, model.md §3-4)."""
+"""Forward/inverse kinematics of the 3-link wing (Table 1, docs/model.md §3-4)."""
 
 import math
 from dataclasses import replace

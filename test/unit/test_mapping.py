@@ -1,4 +1,4 @@
-"""Span mapping (eqs 18, 19, model.md §3-4)."""
+"""Span mapping (eqs 18, 19, docs/model.md §3-4)."""
 
 import math
 import subprocess

@@ -88,7 +88,7 @@ def test_orifice_is_continuous_at_critical_ratio():
 
 
 def test_cda_conversion_round_trips_and_matches_model_md():
-    # model.md 2.3: Cd*A_max = 11.6 mm^2 <-> C ~ 2.3e-8 m^3/(s Pa)
+    # docs/model.md 2.3: Cd*A_max = 11.6 mm^2 <-> C ~ 2.3e-8 m^3/(s Pa)
     assert conductance_from_cda(11.6e-6, GAS) == pytest.approx(2.3e-8, rel=0.01)
     assert cda_from_conductance(conductance_from_cda(3e-7, GAS), GAS) == pytest.approx(3e-7)
 

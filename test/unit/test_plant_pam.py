@@ -1,4 +1,4 @@
-"""DMSP muscle kinematics and force terms (model.md §2.2, §4 worked numbers)."""
+"""DMSP muscle kinematics and force terms (docs/model.md §2.2, §4 worked numbers)."""
 
 import math
 
@@ -32,7 +32,7 @@ def test_gaylord_term_is_minus_pressure_times_volume_slope():
 
 
 def test_dmsp20_fit_reproduces_the_free_contraction_of_model_md():
-    # model.md 2.2: 3.8, 11.1, 18.0, 22.3, 25.0, 26.9 % at 1-6 bar (eq 9 + eq 10 fit)
+    # docs/model.md 2.2: 3.8, 11.1, 18.0, 22.3, 25.0, 26.9 % at 1-6 bar (eq 9 + eq 10 fit)
     expected = [3.8, 11.1, 18.0, 22.3, 25.0, 26.9]
     got = [100 * DMSP20.free_contraction(bar * 1e5) for bar in range(1, 7)]
     assert got == pytest.approx(expected, abs=0.06)
@@ -55,7 +55,7 @@ def test_bladder_term_has_the_corrected_sign():
 def test_sleeve_term_is_switchable_and_small():
     with_sleeve = Muscle(PamParams(sleeve=True))
     loss = 1 - with_sleeve.static_force(0.3, 6e5) / DMSP20.static_force(0.3, 6e5)
-    assert 0.005 < loss < 0.03  # model.md: about 1.6 % of F_G with illustrative aramid values
+    assert 0.005 < loss < 0.03  # docs/model.md 2.2: about 1.8 % of F_G at 6 bar, illustrative aramid values
 
 
 def test_friction_opposes_the_motion_and_its_damping_is_the_derivative():

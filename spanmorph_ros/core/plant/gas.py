@@ -1,4 +1,4 @@
-"""Compressible flow through restrictions: ISO 6358 and the ideal-orifice law (model.md §2.2).
+"""Compressible flow through restrictions: ISO 6358 and the ideal-orifice law (docs/model.md §2.2).
 
 All pressures are absolute [Pa]; mass flows are [kg/s]. A restriction is described by its sonic
 conductance ``C`` [m^3/(s Pa)] (ISO 6358). The mass flow from port 1 to port 2 is
@@ -61,7 +61,7 @@ class GasParams:
 def orifice_constants(gas: GasParams) -> tuple[float, float, float]:
     """Return ``(C1, C2, r_crit)`` of the ideal-orifice law for ``gas``.
 
-    C1, C2 [s K^0.5 / m] as in model.md eq 2 (0.04042 and 0.15617 for air); r_crit the critical
+    C1, C2 [s K^0.5 / m] as in docs/model.md eq 2 (0.04042 and 0.15617 for air); r_crit the critical
     pressure ratio (0.528 for k = 1.4).
     """
     k, r_gas = gas.k, gas.R

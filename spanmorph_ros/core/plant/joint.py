@@ -1,4 +1,4 @@
-"""Antagonistic joint: one MPYE valve, two lines, two muscles and a rigid link (model.md §2.4).
+"""Antagonistic joint: one MPYE valve, two lines, two muscles and a rigid link (docs/model.md §2.4).
 
 Joint coordinate q = theta - theta_c, theta_c the middle of the end stops ``range``. Muscle A pulls
 toward the upper stop, B toward the lower one:
@@ -17,7 +17,7 @@ port rather than the muscle (a muscle fed through an open path still reaches the
 tau_stop is a unilateral spring-damper beyond each stop (it pushes, never pulls). The state is
 ``(q, q', P_A, P_B, u_v)``, pressures absolute [Pa].
 
-The joints of the rig are mechanically independent (model.md: PAM torques dwarf inertial ones;
+The joints of the rig are mechanically independent (docs/model.md: PAM torques dwarf inertial ones;
 J lumps the outboard links) and share an ideal supply, so each joint integrates on its own.
 """
 

@@ -1,4 +1,4 @@
-"""Festo DMSP pneumatic artificial muscle: braid kinematics and force (model.md §2.2, corrected).
+"""Festo DMSP pneumatic artificial muscle: braid kinematics and force (docs/model.md §2.2, corrected).
 
 Geometry of a braid of rest length L0, rest diameter D0 and rest braid angle alpha0:
 fibre length B = L0 / cos(alpha0), turns N = L0 tan(alpha0) / (pi D0), braid radius
@@ -39,7 +39,7 @@ MAGIC_ANGLE = math.atan(math.sqrt(2.0))
 class PamParams:
     """One DMSP muscle type. Defaults: DMSP-20-300 (YAML section ``plant.pam.dmsp20``).
 
-    alpha0, C10 (with C01 = 0, t_b0 = 1 mm) are the model.md §2.2 fit to the Martens & Boblan
+    alpha0, C10 (with C01 = 0, t_b0 = 1 mm) are the docs/model.md §2.2 fit to the Martens & Boblan
     (2017) DMSP-20-300 force map [X]; friction and sleeve values are [A].
     """
 

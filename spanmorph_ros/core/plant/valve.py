@@ -1,6 +1,6 @@
 """Festo MPYE 5/3 proportional valve, one per antagonistic pair, and the lines to its muscles.
 
-Signal path (model.md §2.3):
+Signal path (docs/model.md §2.3):
 
 1. The command u_c [V] must be finite and within the MPYE's 0-10 V input [P]; otherwise it is
    refused (:class:`InvalidCommand`) and the caller keeps its last good command.
@@ -58,7 +58,7 @@ class ValveParams:
     flow_model: str = param("iso6358", "flow function of the valve and line restrictions",
                             choices=FLOW_MODELS)
     conductance: float = param(2.3e-8, "sonic conductance C of a fully open path (700 l/min "
-                               "nominal flow, model.md 2.3) [A]", unit="m^3/(s Pa)", lo=1e-12, hi=1e-6)
+                               "nominal flow, docs/model.md 2.3) [A]", unit="m^3/(s Pa)", lo=1e-12, hi=1e-6)
     b: float = param(0.528, "ISO 6358 critical pressure ratio b [A]", lo=0.0, hi=0.95)
     m: float = param(0.5, "ISO 6358 subsonic exponent m [A]", lo=0.3, hi=1.0)
     r_l: float = param(0.999, "ISO 6358 laminar-branch pressure ratio r_l [A]", lo=0.9, hi=0.99999)
