@@ -64,8 +64,10 @@ $(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg package.xml $(SHA
 	    echo 'export AMENT_PREFIX_PATH="$${AMENT_PREFIX_PATH:-$$VIRTUAL_ENV}"' >> $(VENV)/bin/activate
 	touch $@
 
+# ruff (style, imports, annotations, cyclomatic complexity <= 14) and mypy on the package (setup.cfg).
 lint: setup
 	$(PY) -m ruff check .
+	$(PY) -m mypy
 
 # TESTS selects what `make test` runs (default: the whole suite), e.g. TESTS="test/unit".
 TESTS ?= test

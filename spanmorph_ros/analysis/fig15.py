@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -94,6 +95,7 @@ class Tracking:
 
 
 def _window(bag: Bag, options: Fig15Options) -> tuple[int, int]:
+    """The plotted window [ns, log time] of ``bag``: ``options.start`` to ``options.end`` (0: its end)."""
     start = bag.start + round(options.start * 1e9)
     end = bag.start + round(options.end * 1e9) if options.end else bag.end
     return start, end
@@ -109,48 +111,72 @@ def span_field(bag: Bag) -> str:
     return SPAN_FIELDS[msgtype]
 
 
+STAGE_TOPICS = {"span": SPAN_COMMAND, "wing": WING_TARGET, JOINTS_TARGET: JOINTS_TARGET,
+                "pressure": RIG_PRESSURE.format(muscle="*"), JOINTS_STATE: JOINTS_STATE}
+"""The signal groups of the five stages and the topic each is read from."""
+Signals = dict[str, dict[str, tuple[list[float], list[float]]]]
+"""Samples per group, per signal name: (times [s from the window start], values [SI])."""
+
+
+def _pressure_topics(bag: Bag) -> list[str]:
+    """The bag's ``/rig/pressure/*`` topics; raises :class:`UnknownTopicError` naming every topic
+    Fig 15 needs that the bag lacks."""
+    pressure_topics = sorted(t for t in bag.topics if t.startswith(PRESSURE_PREFIX))
+    missing = [t for t in REQUIRED if t not in bag.topics]
+    missing += [] if pressure_topics else [RIG_PRESSURE.format(muscle="*")]
+    if missing:
+        raise UnknownTopicError(f"{bag.path}: Fig 15 needs topics missing from the bag: {', '.join(missing)}")
+    return pressure_topics
+
+
+def _samples(topic: str, msg: Any, span: str) -> list[tuple[str, str, float]]:
+    """``(group, signal, value [SI])`` of each signal one message of ``topic`` carries (``span``: the
+    field of the span command)."""
+    if topic == SPAN_COMMAND:
+        return [("span", "span", getattr(msg, span))]
+    if topic == WING_TARGET:
+        return [("wing", "y3", msg.y3), ("wing", "theta3", msg.theta3)]
+    if topic in (JOINTS_TARGET, JOINTS_STATE):
+        return [(topic, name, float(pos)) for name, pos in zip(msg.name, msg.position, strict=False)]
+    return [("pressure", topic[len(PRESSURE_PREFIX):], msg.fluid_pressure)]
+
+
+def _read_window(bag: Bag, topics: list[str], span: str, start: int, end: int) -> Signals:
+    """The samples of ``topics`` logged in [``start``, ``end``] [ns], timed from ``start``."""
+    raw: Signals = {}
+    for topic, stamp, msg in bag.decoded(topics):
+        if not start <= stamp <= end:
+            continue
+        t = (stamp - start) * 1e-9
+        for group, name, value in _samples(topic, msg, span):
+            ts, vs = raw.setdefault(group, {}).setdefault(name, ([], []))
+            ts.append(t)
+            vs.append(value)
+    return raw
+
+
+def _series(raw: Signals, path: str | Path) -> dict[str, Series]:
+    """One :class:`Series` per group of :data:`STAGE_TOPICS`; raises :class:`UnknownTopicError` naming
+    the topics with no message in the window."""
+    if empty := [topic for group, topic in STAGE_TOPICS.items() if group not in raw]:
+        raise UnknownTopicError(f"{path}: no messages in the plotted window on: {', '.join(empty)}")
+    series = {g: Series() for g in STAGE_TOPICS}
+    for group, signals in raw.items():
+        for name, (ts, vs) in signals.items():
+            series[group].add(name, ts, vs)
+    return series
+
+
 def load_stages(path: str | Path, options: Fig15Options | None = None) -> Stages:
     """Read the five stages from a bag; raises :class:`UnknownTopicError` naming missing topics and
     :class:`UnknownTypeError` for a /span/command type not in :data:`SPAN_FIELDS`."""
     options = options or Fig15Options()
     with Bag(path) as bag:
-        pressure_topics = sorted(t for t in bag.topics if t.startswith(PRESSURE_PREFIX))
-        missing = [t for t in REQUIRED if t not in bag.topics]
-        missing += [] if pressure_topics else [RIG_PRESSURE.format(muscle="*")]
-        if missing:
-            raise UnknownTopicError(f"{bag.path}: Fig 15 needs topics missing from the bag: "
-                                    f"{', '.join(missing)}")
+        pressure_topics = _pressure_topics(bag)
         span = span_field(bag)
         start, end = _window(bag, options)
-        raw: dict[str, dict[str, tuple[list[float], list[float]]]] = {}
-
-        def put(group: str, name: str, t: float, v: float) -> None:
-            ts, vs = raw.setdefault(group, {}).setdefault(name, ([], []))
-            ts.append(t)
-            vs.append(v)
-
-        for topic, stamp, msg in bag.decoded([*REQUIRED, *pressure_topics]):
-            if not start <= stamp <= end:
-                continue
-            t = (stamp - start) * 1e-9
-            if topic == SPAN_COMMAND:
-                put("span", "span", t, getattr(msg, span))
-            elif topic == WING_TARGET:
-                put("wing", "y3", t, msg.y3)
-                put("wing", "theta3", t, msg.theta3)
-            elif topic in (JOINTS_TARGET, JOINTS_STATE):
-                for name, pos in zip(msg.name, msg.position, strict=False):
-                    put(topic, name, t, float(pos))
-            else:
-                put("pressure", topic[len(PRESSURE_PREFIX):], t, msg.fluid_pressure)
-    groups = {"span": SPAN_COMMAND, "wing": WING_TARGET, JOINTS_TARGET: JOINTS_TARGET,
-              "pressure": RIG_PRESSURE.format(muscle="*"), JOINTS_STATE: JOINTS_STATE}
-    if empty := [topic for group, topic in groups.items() if group not in raw]:
-        raise UnknownTopicError(f"{path}: no messages in the plotted window on: {', '.join(empty)}")
-    series = {g: Series() for g in groups}
-    for group, signals in raw.items():
-        for name, (t, v) in signals.items():
-            series[group].add(name, t, v)
+        raw = _read_window(bag, [*REQUIRED, *pressure_topics], span, start, end)
+    series = _series(raw, path)
     return Stages(series["span"], series["wing"], series[JOINTS_TARGET], series["pressure"],
                   series[JOINTS_STATE], start)
 
@@ -219,6 +245,7 @@ def format_tracking(rows: list[Tracking], omega: float) -> str:
 
 
 def _panel(ax: Axes, series: Series, scale: float, ylabel: str, title: str) -> None:
+    """One stage panel: every signal of ``series`` times ``scale`` (SI to the ``ylabel`` unit)."""
     for name, (t, v) in series.signals.items():
         ax.plot(t, v * scale, label=name, linewidth=1.0)
     ax.set_ylabel(ylabel)

@@ -41,14 +41,12 @@ from pathlib import Path
 from typing import Any
 
 from spanmorph_ros.analysis.sweep import SweepError, SweepOptions, plan
+from spanmorph_ros.backends.base import CENTRE_V
 from spanmorph_ros.core.config import build, param, read_ros_params
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.graph import GraphError, NodeSpec, Supervisor, build_graph, rig_graph
 from spanmorph_ros.ros.topics import ACTIVE_JOINTS, JOINTS_STATE, VALVE_COMMAND
 
-CENTRE_V = 5.0
-"""Command of a held valve [V]: the valve centre (the serial backend sends the board's own centre
-count for exactly this value)."""
 LIVE_NODES = ("valve_driver", "potentiometer_publisher")
 """The rig nodes an open-loop sweep needs (modules of :func:`~spanmorph_ros.graph.rig_graph`)."""
 
@@ -160,26 +158,18 @@ def run_live_sweep(joints: Sequence[str], options: SweepOptions, out: Path, conf
         NyquistError / InsufficientDataError: from :func:`~spanmorph_ros.analysis.sweep.plan`.
     """
     live = live or LiveOptions()
-    lockstep = backend == "sim" if lockstep is None else lockstep
-    if lockstep and backend != "sim":
-        raise LiveSweepError(f"lockstep: the simulated plant only; backend {backend} runs on its own clock")
+    lockstep = _resolve_lockstep(backend, lockstep)
     steps = schedule(options)
-    bags = {j: out / f"bag_{j}" for j in joints}
-    for bag in bags.values():
-        if bag.exists():
-            raise LiveSweepError(f"bag folder {bag} already exists; choose another --out")
+    bags = _bag_folders(joints, out)
     dac = load_dac(config)
-    extra = {"plant.supply_pressure": repr(options.supply), "sim.seed": str(options.seed)} \
-        if backend == "sim" else {}
-    period = sample_period_ns(config) if lockstep else 0
-    first, end = sweep_span_ns(options, period) if lockstep else (0, 0)
+    extra = _plant_overrides(options) if backend == "sim" else {}
+    first, end = sweep_span_ns(options, sample_period_ns(config)) if lockstep else (0, 0)
     per_joint = sum(n for _, n in steps)
     runs = []
     for i, joint in enumerate(joints):
         specs = graph_specs(joint, bags[joint], backend, port, lockstep, config, end * 1e-9)
         sup = Supervisor(log_dir=out / "logs")
-        report = None if progress is None else \
-            (lambda done, _n, base=i * per_joint: progress(base + done, len(joints) * per_joint))
+        report = _overall_progress(progress, i * per_joint, len(joints) * per_joint)
         try:
             for spec in specs:
                 sup.start(spec, config, extra if spec.module == "valve_driver" else None)
@@ -189,12 +179,56 @@ def run_live_sweep(joints: Sequence[str], options: SweepOptions, out: Path, conf
                 samples, late = _drive(sup, joint, options, steps, dac, live, report)
         finally:
             codes = sup.stop_all(timeout=live.stop_timeout)
-        recorder = codes.get("recorder")
-        if recorder != 0:
-            raise LiveSweepError(f"the recorder exited with code {recorder}; {bags[joint]} may be incomplete "
-                                 f"(see {out / 'logs' / 'recorder.log'})")
+        _check_recorder(codes, bags[joint], out)
         runs.append(LiveRun(joint, bags[joint], samples, late, codes, lockstep))
     return runs
+
+
+def _resolve_lockstep(backend: str, lockstep: bool | None) -> bool:
+    """Whether to run in lockstep: by default with the sim backend; refused with any other.
+
+    Raises:
+        LiveSweepError: lockstep asked of a backend other than sim.
+    """
+    lockstep = backend == "sim" if lockstep is None else lockstep
+    if lockstep and backend != "sim":
+        raise LiveSweepError(f"lockstep: the simulated plant only; backend {backend} runs on its own clock")
+    return lockstep
+
+
+def _bag_folders(joints: Sequence[str], out: Path) -> dict[str, Path]:
+    """The bag folder of each joint under ``out``, none of which may exist yet.
+
+    Raises:
+        LiveSweepError: a bag folder exists.
+    """
+    bags = {j: out / f"bag_{j}" for j in joints}
+    for bag in bags.values():
+        if bag.exists():
+            raise LiveSweepError(f"bag folder {bag} already exists; choose another --out")
+    return bags
+
+
+def _plant_overrides(options: SweepOptions) -> dict[str, str]:
+    """The sim valve driver's parameters the sweep sets: supply pressure [Pa] and sensor-noise seed."""
+    return {"plant.supply_pressure": repr(options.supply), "sim.seed": str(options.seed)}
+
+
+def _overall_progress(progress: Callable[[int, int], None] | None, base: int, total: int
+                      ) -> Callable[[int, int], None] | None:
+    """One joint's progress ``(done, _)`` [samples] reported as ``progress(base + done, total)``, over all
+    joints."""
+    if progress is None:
+        return None
+    return lambda done, _n: progress(base + done, total)
+
+
+def _check_recorder(codes: dict[str, int], bag: Path, out: Path) -> None:
+    """Raise :class:`LiveSweepError` unless the recorder of ``bag`` exited with 0 (its log under ``out``)."""
+    recorder = codes.get("recorder")
+    if recorder != 0:
+        raise LiveSweepError(f"the recorder exited with code {recorder}; {bag} may be incomplete "
+                             f"(see {out / 'logs' / 'recorder.log'})")
 
 
 def _connect(sup: Supervisor, node: Any, joint: str, live: LiveOptions) -> dict[str, Any]:
@@ -350,6 +384,7 @@ def _drive_lockstep(sup: Supervisor, joint: str, options: SweepOptions, steps: l
 
 
 def _check_alive(sup: Supervisor) -> None:
+    """Raise :class:`LiveSweepError` naming every node of ``sup`` that has exited."""
     dead = sup.dead()
     if dead:
         what = "; ".join(f"node {c.spec.name} exited with code {c.proc.returncode}" for c in dead)

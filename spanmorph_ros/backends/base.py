@@ -44,7 +44,8 @@ from spanmorph_ros.core.plant.valve import check_command
 T = TypeVar("T")
 
 CENTRE_V = 5.0
-"""MPYE command of the spool centre, both ports closed [V] [P]: what a centred valve is sent."""
+"""MPYE command of the spool centre, both ports closed [V] [P]: what a centred valve is sent (the
+serial backend sends the board's own centre count for exactly this value)."""
 
 BACKENDS = {"sim": "spanmorph_ros.backends.sim", "serial": "spanmorph_ros.backends.serial"}
 """Values of the valve_driver's ``backend`` parameter -> module providing ``create``."""

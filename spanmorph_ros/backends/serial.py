@@ -441,16 +441,10 @@ class SerialBackend(Backend):
         self._raw_seq = self._time_us = None
 
     def _timers(self, port: serial.Serial, now: float) -> None:
-        if self._state is LinkState.REFUSED:
-            if now < self._next_hello:
-                return
-            self._handshake(now)  # retry the refused session with a fresh attempt
-        if self._state is LinkState.HANDSHAKE:
-            if now >= self._give_up:
-                raise _LinkLost(self._no_answer(now))
-            if now >= self._next_hello:
-                self._send(port, Hello(self._host_id))
-                self._next_hello = now + self.params.hello_period
+        """Do what is due at ``now`` [s, monotonic]: HELLO, the silence check, CONFIGURE retries,
+        a changed command's SET_VALVES, HEARTBEAT."""
+        if self._state in (LinkState.REFUSED, LinkState.HANDSHAKE):
+            self._hello_timers(port, now)
             return
         if now - self._last_sample > self.params.silence_timeout:
             self._lost(port, f"no SAMPLE for {now - self._last_sample:.3f} s", now)
@@ -468,6 +462,19 @@ class SerialBackend(Backend):
             self._applied = tuple(self._dac.volts(c) for c in counts)
         elif now - self._last_tx >= self.params.heartbeat_period and now < self._lease_until:
             self._send(port, Heartbeat())
+
+    def _hello_timers(self, port: serial.Serial, now: float) -> None:
+        """Before a session, at ``now`` [s, monotonic]: a refused session is retried after its
+        backoff; HELLO goes out every ``hello_period`` until ``handshake_timeout`` gives up."""
+        if self._state is LinkState.REFUSED:
+            if now < self._next_hello:
+                return
+            self._handshake(now)  # retry the refused session with a fresh attempt
+        if now >= self._give_up:
+            raise _LinkLost(self._no_answer(now))
+        if now >= self._next_hello:
+            self._send(port, Hello(self._host_id))
+            self._next_hello = now + self.params.hello_period
 
     def _no_answer(self, now: float) -> str:
         t0, bytes0, good0 = self._opened

@@ -23,14 +23,21 @@ parameters) is printed as a note.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
 import time
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 from spanmorph_ros.cli import UsageError, number, pathname
 from spanmorph_ros.graph import DISCOVERY_ENV, Graph, GraphError, Supervisor, build_graph
 from spanmorph_ros.graph.description import RECORDER, Argument, arguments
+
+if TYPE_CHECKING:
+    from rclpy.client import Client
+    from rclpy.node import Node
 
 UP_TIMEOUT = 20.0
 """Seconds to wait for every node to join the graph [s]."""
@@ -88,8 +95,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+@contextlib.contextmanager
+def _observer(name: str) -> Iterator[Node]:
+    """A ROS node ``name`` of bringup's own (loopback DDS, no signal handlers), shut down on exit."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from spanmorph_ros.ros import dds
+
+    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    node = Node(name)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str]) -> list[str]:
-    """Print each node as it appears in the graph; return those that never did.
+    """Print each node as it appears in the graph within ``timeout`` [s]; return those that never did.
 
     The valve driver counts as up once it has also reported its backend on /diagnostics: its node
     joins the graph before the backend reaches the rig (a serial port that cannot be opened ends it
@@ -97,35 +122,32 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
 
-    from spanmorph_ros.ros import dds
-
-    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
-    observer = Node("spanmorph_bringup")
     reporting: set[str] = set()  # nodes whose backend status came: "<node>: backend"
-    observer.create_subscription(DiagnosticArray, "/diagnostics", lambda m: reporting.update(
-        s.name.partition(": ")[0] for s in m.status if s.name.endswith(": backend")), 50)
-    gated = {spec.name for spec in (c.spec for c in sup.children) if spec.module == "valve_driver"}
-    t0 = time.monotonic()
-    missing = list(names)
-    try:
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        reporting.update(s.name.partition(": ")[0] for s in msg.status if s.name.endswith(": backend"))
+
+    with _observer("spanmorph_bringup") as observer:
+        observer.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 50)
+        gated = {c.spec.name for c in sup.children if c.spec.module == "valve_driver"}
+        t0 = time.monotonic()
+        missing = list(names)
         while missing and time.monotonic() - t0 < timeout:
             rclpy.spin_once(observer, timeout_sec=0.1)
             report_exits(sup, reported, STARTING_EXIT)
-            missing = [n for n in missing if n not in reported]
-            present = {n for n, _ns in observer.get_node_names_and_namespaces()}
-            present -= gated - reporting
-            for name in [n for n in missing if n in present]:
-                child = next(c for c in sup.children if c.spec.name == name)
-                print(f"[bringup] up: /{name} (pid {child.proc.pid}) after {time.monotonic() - t0:.1f} s",
-                      flush=True)
-                missing.remove(name)
-    finally:
-        observer.destroy_node()
-        rclpy.try_shutdown()
+            present = {n for n, _ns in observer.get_node_names_and_namespaces()} - (gated - reporting)
+            missing = _announce_up(sup, [n for n in missing if n not in reported], present, t0)
     return missing
+
+
+def _announce_up(sup: Supervisor, missing: list[str], present: set[str], t0: float) -> list[str]:
+    """Print each of ``missing`` that is ``present`` as up (``t0``: monotonic start [s]); return the rest."""
+    for name in [n for n in missing if n in present]:
+        child = next(c for c in sup.children if c.spec.name == name)
+        print(f"[bringup] up: /{name} (pid {child.proc.pid}) after {time.monotonic() - t0:.1f} s",
+              flush=True)
+    return [n for n in missing if n not in present]
 
 
 def release_when_recorded(sup: Supervisor, reported: set[str]) -> bool:
@@ -133,70 +155,80 @@ def release_when_recorded(sup: Supervisor, reported: set[str]) -> bool:
 
     False if a node exited or the driver refused; waits at most UP_TIMEOUT for the subscriptions.
     """
-    import rclpy
     from rcl_interfaces.srv import SetParameters
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from rclpy.signals import SignalHandlerOptions
 
-    from spanmorph_ros.recording.options import is_hidden
-    from spanmorph_ros.ros import dds
-
-    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
-    observer = Node("spanmorph_bringup_release")
-    client = observer.create_client(SetParameters, "/valve_driver/set_parameters")
-    try:
+    with _observer("spanmorph_bringup_release") as observer:
+        client = observer.create_client(SetParameters, "/valve_driver/set_parameters")
         t0 = time.monotonic()
-        while time.monotonic() - t0 < UP_TIMEOUT:
-            rclpy.spin_once(observer, timeout_sec=0.1)
-            if report_exits(sup, reported, RUNNING_EXIT):
-                return False
-            published = [t for t, _ in observer.get_topic_names_and_types() if not is_hidden(t)
-                         and any(i.node_name != RECORDER for i in observer.get_publishers_info_by_topic(t))]
-            recorded = [t for t in published
-                        if any(i.node_name == RECORDER for i in observer.get_subscriptions_info_by_topic(t))]
-            if published and recorded == published:
-                break
-        time.sleep(MATCH_GRACE)
-        release = Parameter("sim.lockstep_hold", value=False).to_parameter_msg()
-        request = SetParameters.Request(parameters=[release])
-        if not client.wait_for_service(timeout_sec=UP_TIMEOUT):
-            print("[bringup] /valve_driver/set_parameters not available", file=sys.stderr, flush=True)
+        if not _wait_recorded(observer, sup, reported, t0):
             return False
-        future = client.call_async(request)
-        rclpy.spin_until_future_complete(observer, future, timeout_sec=UP_TIMEOUT)
-        result = future.result()
-        if result is None or not result.results[0].successful:
-            print(f"[bringup] the valve driver kept its hold: {result}", file=sys.stderr, flush=True)
+        time.sleep(MATCH_GRACE)
+        if not _release_hold(observer, client):
             return False
         print(f"[bringup] recorder subscribed; the plant starts after {time.monotonic() - t0:.1f} s",
               flush=True)
         return True
-    finally:
-        observer.destroy_node()
-        rclpy.try_shutdown()
+
+
+def _wait_recorded(observer: Node, sup: Supervisor, reported: set[str], t0: float) -> bool:
+    """Spin until the recorder subscribes to every published topic or UP_TIMEOUT s after ``t0``
+    (monotonic [s]) pass; False if a node exited first."""
+    import rclpy
+
+    while time.monotonic() - t0 < UP_TIMEOUT:
+        rclpy.spin_once(observer, timeout_sec=0.1)
+        if report_exits(sup, reported, RUNNING_EXIT):
+            return False
+        if _all_recorded(observer):
+            break
+    return True
+
+
+def _all_recorded(observer: Node) -> bool:
+    """Some topic is published (not hidden, not by the recorder) and the recorder subscribes to each."""
+    from spanmorph_ros.recording.options import is_hidden
+
+    published = [t for t, _ in observer.get_topic_names_and_types() if not is_hidden(t)
+                 and any(i.node_name != RECORDER for i in observer.get_publishers_info_by_topic(t))]
+    recorded = [t for t in published
+                if any(i.node_name == RECORDER for i in observer.get_subscriptions_info_by_topic(t))]
+    return bool(published) and recorded == published
+
+
+def _release_hold(observer: Node, client: Client) -> bool:
+    """Set the valve driver's ``sim.lockstep_hold`` false; False (printed) if it is unreachable or refuses."""
+    import rclpy
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    release = Parameter("sim.lockstep_hold", value=False).to_parameter_msg()
+    request = SetParameters.Request(parameters=[release])
+    if not client.wait_for_service(timeout_sec=UP_TIMEOUT):
+        print("[bringup] /valve_driver/set_parameters not available", file=sys.stderr, flush=True)
+        return False
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(observer, future, timeout_sec=UP_TIMEOUT)
+    result = future.result()
+    if result is None or not result.results[0].successful:
+        print(f"[bringup] the valve driver kept its hold: {result}", file=sys.stderr, flush=True)
+        return False
+    return True
 
 
 def wait_sim_time(sup: Supervisor, end: float, reported: set[str]) -> bool:
     """Spin until /clock reaches ``end`` [s], then END_GRACE s more; False if a node exited first."""
     import rclpy
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
     from rosgraph_msgs.msg import Clock
 
-    from spanmorph_ros.ros import dds
-
-    dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
-    observer = Node("spanmorph_bringup_clock")
     sim = 0.0
 
     def on_clock(msg: Clock) -> None:
         nonlocal sim
         sim = msg.clock.sec + msg.clock.nanosec * 1e-9
 
-    observer.create_subscription(Clock, "/clock", on_clock, 10)
-    reached: float | None = None
-    try:
+    with _observer("spanmorph_bringup_clock") as observer:
+        observer.create_subscription(Clock, "/clock", on_clock, 10)
+        reached: float | None = None
         while reached is None or time.monotonic() - reached < END_GRACE:
             rclpy.spin_once(observer, timeout_sec=0.1)
             if report_exits(sup, reported, RUNNING_EXIT):
@@ -205,9 +237,6 @@ def wait_sim_time(sup: Supervisor, end: float, reported: set[str]) -> bool:
                 reached = time.monotonic()
                 print(f"[bringup] sim time {sim:.3f} s reached; stopping the graph", flush=True)
         return True
-    finally:
-        observer.destroy_node()
-        rclpy.try_shutdown()
 
 
 def report_exits(sup: Supervisor, reported: set[str], template: str) -> list[str]:
@@ -247,44 +276,76 @@ def run(args: argparse.Namespace) -> int:
     failed = False
     reported: set[str] = set()  # nodes whose exit was already printed
     try:
-        missing = []
-        recorder = [s for s in graph.nodes if s.module == RECORDER]
-        if recorder and graph.bag is not None:  # up before the rig starts: the bag has it all
-            sup.start(recorder[0], graph.params_files)
-            print(f"[bringup] recording to {graph.bag.resolve()}", flush=True)
-            missing += wait_up(sup, [recorder[0].name], UP_TIMEOUT, reported)
-        rig = [s for s in graph.nodes if s.module != RECORDER]
-        for spec in rig:
-            sup.start(spec, graph.params_files)
-        missing += wait_up(sup, [s.name for s in rig], UP_TIMEOUT, reported)
-        report_exits(sup, reported, STARTING_EXIT)
-        exited = sorted(reported)
-        if missing or exited:
-            why = [f"not up after {UP_TIMEOUT:.0f} s: {', '.join(missing)}"] if missing else []
-            why += [f"exited while starting: {', '.join(exited)}"] if exited else []
-            print(f"[bringup] {'; '.join(why)}; stopping the graph", file=sys.stderr, flush=True)
+        if not start_graph(sup, graph, reported):
             failed = True
             return 1
         print("[bringup] all nodes up; Ctrl-C stops the graph", flush=True)
-        if args.lockstep and args.record and not release_when_recorded(sup, reported):
-            return 1
-        if args.lockstep and args.duration is not None:
-            return 0 if wait_sim_time(sup, args.duration, reported) else 1
-        t_end = None if args.duration is None else time.monotonic() + args.duration
-        while t_end is None or time.monotonic() < t_end:
-            time.sleep(0.2)
-            if report_exits(sup, reported, RUNNING_EXIT):  # incomplete: stop, as rig.launch.py does
-                return 1
-        return 0
+        return supervise(args, sup, reported)
     except KeyboardInterrupt:
         return 0
     finally:
-        t0 = time.monotonic()
-        codes = sup.stop_all(timeout=STOP_TIMEOUT)
-        for name, code in codes.items():
-            if code != 0 and name not in reported:
-                why = f"still running {STOP_TIMEOUT:.0f} s after SIGINT: killed" if code == -signal.SIGKILL \
-                    else f"stopped with code {code}"
-                print(f"[bringup] /{name} {why}", file=sys.stderr, flush=True)
-        if not failed:
-            print(f"[bringup] stopped {len(codes)} nodes in {time.monotonic() - t0:.1f} s", flush=True)
+        stop_graph(sup, reported, summary=not failed)
+
+
+def start_graph(sup: Supervisor, graph: Graph, reported: set[str]) -> bool:
+    """Start the recorder (when recording) and then the rig's nodes, waiting UP_TIMEOUT s for each set.
+
+    False, printed, if a node did not join the graph or exited while starting.
+    """
+    missing = _start_recorder(sup, graph, reported)
+    rig = [s for s in graph.nodes if s.module != RECORDER]
+    for spec in rig:
+        sup.start(spec, graph.params_files)
+    missing += wait_up(sup, [s.name for s in rig], UP_TIMEOUT, reported)
+    report_exits(sup, reported, STARTING_EXIT)
+    exited = sorted(reported)
+    if missing or exited:
+        why = [f"not up after {UP_TIMEOUT:.0f} s: {', '.join(missing)}"] if missing else []
+        why += [f"exited while starting: {', '.join(exited)}"] if exited else []
+        print(f"[bringup] {'; '.join(why)}; stopping the graph", file=sys.stderr, flush=True)
+        return False
+    return True
+
+
+def _start_recorder(sup: Supervisor, graph: Graph, reported: set[str]) -> list[str]:
+    """Start the recorder, if the graph records, before the rig (so the bag has it all).
+
+    Returns its name if it did not join the graph within UP_TIMEOUT s, else nothing.
+    """
+    recorder = [s for s in graph.nodes if s.module == RECORDER]
+    if not recorder or graph.bag is None:
+        return []
+    sup.start(recorder[0], graph.params_files)
+    print(f"[bringup] recording to {graph.bag.resolve()}", flush=True)
+    return wait_up(sup, [recorder[0].name], UP_TIMEOUT, reported)
+
+
+def supervise(args: argparse.Namespace, sup: Supervisor, reported: set[str]) -> int:
+    """Run the started graph until --duration (wall or, with --lockstep, sim seconds) or a node exits.
+
+    With --lockstep --record the driver's hold is released first. Exit code 0, or 1 if a node exited.
+    """
+    if args.lockstep and args.record and not release_when_recorded(sup, reported):
+        return 1
+    if args.lockstep and args.duration is not None:
+        return 0 if wait_sim_time(sup, args.duration, reported) else 1
+    t_end = None if args.duration is None else time.monotonic() + args.duration
+    while t_end is None or time.monotonic() < t_end:
+        time.sleep(0.2)
+        if report_exits(sup, reported, RUNNING_EXIT):  # incomplete: stop, as rig.launch.py does
+            return 1
+    return 0
+
+
+def stop_graph(sup: Supervisor, reported: set[str], summary: bool) -> None:
+    """Stop every child (SIGKILL after STOP_TIMEOUT s), print each unreported failure and, with
+    ``summary``, how many nodes stopped in how many seconds."""
+    t0 = time.monotonic()
+    codes = sup.stop_all(timeout=STOP_TIMEOUT)
+    for name, code in codes.items():
+        if code != 0 and name not in reported:
+            how = f"still running {STOP_TIMEOUT:.0f} s after SIGINT: killed" if code == -signal.SIGKILL \
+                else f"stopped with code {code}"
+            print(f"[bringup] /{name} {how}", file=sys.stderr, flush=True)
+    if summary:
+        print(f"[bringup] stopped {len(codes)} nodes in {time.monotonic() - t0:.1f} s", flush=True)

@@ -26,10 +26,13 @@ import os
 import select
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from spanmorph_ros.cli import UsageError, params_file, pathname
 from spanmorph_ros.core.config import ConfigError, build
+
+if TYPE_CHECKING:
+    from spanmorph_ros.mcu.emulator import BoardParams, Emulator, FaultParams
 
 LINE_FAULTS = {"corrupt": "corrupt", "garbage": "garbage_rate", "drop": "drop", "truncate": "truncate"}
 """SPEC names of the line faults -> FaultParams fields."""
@@ -108,7 +111,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def board_params(args: argparse.Namespace) -> Any:
+def board_params(args: argparse.Namespace) -> BoardParams:
     """The :class:`~spanmorph_ros.mcu.emulator.BoardParams` of the command line."""
     from spanmorph_ros.mcu.emulator import BoardParams
 
@@ -127,7 +130,7 @@ def board_params(args: argparse.Namespace) -> Any:
         raise UsageError(str(exc)) from None
 
 
-def apply_line_fault(faults: Any, spec: FaultSpec) -> Any:
+def apply_line_fault(faults: FaultParams, spec: FaultSpec) -> FaultParams:
     """``faults`` (FaultParams) with the line fault ``spec`` set, validated."""
     from spanmorph_ros.mcu.emulator import FaultParams
 
@@ -185,15 +188,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _serve(emulator: Any, actions: list[FaultSpec], t0: float) -> None:
-    """Run the timed faults and the stdin commands until ``quit`` (the emulator runs in its thread)."""
+def _serve(emulator: Emulator, actions: list[FaultSpec], t0: float) -> None:
+    """Run the timed faults (``actions`` by ``at``, ``t0`` monotonic start [s]) and the stdin commands
+    until ``quit`` (the emulator runs in its thread)."""
     stdin: int | None = sys.stdin.fileno()
     pending = b""
     while True:
-        now = time.monotonic()
-        while actions and t0 + (actions[0].at or 0.0) <= now:
-            _act(emulator, actions.pop(0))
-        timeout = max(0.0, t0 + (actions[0].at or 0.0) - now) if actions else 1.0
+        timeout = _run_due(emulator, actions, t0)
         if stdin is None:
             time.sleep(timeout)
             continue
@@ -204,17 +205,34 @@ def _serve(emulator: Any, actions: list[FaultSpec], t0: float) -> None:
         if not data:
             stdin = None  # no more commands (e.g. stdin is /dev/null); keep running
         *lines, pending = (pending + data).split(b"\n")
-        for line in (raw.decode(errors="replace").strip() for raw in lines):
-            if line == "quit":
-                return
-            if line:
-                try:
-                    _act(emulator, parse_fault(line))
-                except UsageError as exc:
-                    print(f"[mcu-emulator] {exc}", file=sys.stderr, flush=True)
+        if not _run_commands(emulator, lines):
+            return
 
 
-def _act(emulator: Any, spec: FaultSpec) -> None:
+def _run_due(emulator: Emulator, actions: list[FaultSpec], t0: float) -> float:
+    """Apply and pop the timed faults due by now (``t0``: monotonic start [s]); seconds until the next
+    (1 s if none is left)."""
+    now = time.monotonic()
+    while actions and t0 + (actions[0].at or 0.0) <= now:
+        _act(emulator, actions.pop(0))
+    return max(0.0, t0 + (actions[0].at or 0.0) - now) if actions else 1.0
+
+
+def _run_commands(emulator: Emulator, lines: list[bytes]) -> bool:
+    """Apply each stdin line as a fault SPEC (a bad one is printed and skipped); False at ``quit``."""
+    for line in (raw.decode(errors="replace").strip() for raw in lines):
+        if line == "quit":
+            return False
+        if line:
+            try:
+                _act(emulator, parse_fault(line))
+            except UsageError as exc:
+                print(f"[mcu-emulator] {exc}", file=sys.stderr, flush=True)
+    return True
+
+
+def _act(emulator: Emulator, spec: FaultSpec) -> None:
+    """Apply ``spec`` now: a stall or unplug of ``value`` ms, or a line fault."""
     if spec.name == "stall":
         emulator.stall(spec.value / 1000)
     elif spec.name == "unplug":

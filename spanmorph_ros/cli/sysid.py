@@ -21,19 +21,32 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from spanmorph_ros.cli import UsageError, number, params_file, pathname
 from spanmorph_ros.core.config import ConfigError, build, iter_specs
 from spanmorph_ros.core.sysid import SysidError
 from spanmorph_ros.recording.errors import BagError
 
+if TYPE_CHECKING:
+    from spanmorph_ros.analysis.sweep import BandResult, JointResult, PointResult, SweepOptions
+    from spanmorph_ros.core.plant.rig import PlantParams
+    from spanmorph_ros.core.sysid import Dataset
+
+    Acquired = tuple[dict[str, list[Dataset]], dict[str, Any]]
+    """A sweep's records per joint and the ``source`` entry of results.json."""
+
 BAR = 1.0e5
+"""Pa per bar."""
 MAX_WORKERS = 64
 """Most parallel sweep processes."""
+OPTIONAL_FLAGS = (("amplitude", "amplitude"), ("offset", "offset"), ("cycles", "cycles"),
+                  ("window", "window"), ("settle", "settle_time"), ("dt", "dt"),
+                  ("order", "order"), ("u_centre", "u_centre"), ("seed", "seed"))
+"""Sweep flags (argparse dest) -> SweepOptions fields, taken as given (units as the flags')."""
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``sysid sweep``."""
     parser = subparsers.add_parser("sysid", help="frequency-response system identification",
                                    description=__doc__.splitlines()[0])
@@ -77,46 +90,60 @@ def register(subparsers: Any) -> None:
 
 
 def _floats(text: str, flag: str) -> list[float]:
+    """The comma-separated numbers of ``flag``'s ``text``."""
     try:
         return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise UsageError(f"{flag} {text!r}: expected comma-separated numbers") from None
 
 
-def _options(args: argparse.Namespace) -> Any:
-    from spanmorph_ros.analysis.sweep import SweepOptions
-
+def _option_values(args: argparse.Namespace) -> dict[str, Any]:
+    """The SweepOptions fields the command line gives (supply converted from bar gauge to Pa)."""
     values: dict[str, Any] = {"supply": args.supply * BAR, "delay": args.delay}
     if args.freqs is not None:
         values["freqs"] = _floats(args.freqs, "--freqs")
     if args.bands is not None:
         values["bands"] = [b for b in args.bands.split(",") if b.strip()]
-    for flag, key in (("amplitude", "amplitude"), ("offset", "offset"), ("cycles", "cycles"),
-                      ("window", "window"), ("settle", "settle_time"), ("dt", "dt"),
-                      ("order", "order"), ("u_centre", "u_centre"), ("seed", "seed")):
-        if getattr(args, flag) is not None:
-            values[key] = getattr(args, flag)
+    given = {key: getattr(args, dest) for dest, key in OPTIONAL_FLAGS if getattr(args, dest) is not None}
+    values.update(given)
+    return values
+
+
+def _supply_out_of_range(supply_bar: float) -> UsageError:
+    """The error for a ``--supply`` [bar gauge] outside SweepOptions' supply range (checked in Pa)."""
+    from spanmorph_ros.analysis.sweep import SweepOptions
+
+    spec = next(s for name, _, _, s in iter_specs(SweepOptions) if name == "supply")
+    assert spec.lo is not None and spec.hi is not None  # the supply spec is bounded both ways
+    return UsageError(f"--supply {supply_bar:g} bar is not in the allowed range "
+                      f"[{spec.lo / BAR:g}, {spec.hi / BAR:g}] bar gauge")
+
+
+def _options(args: argparse.Namespace) -> SweepOptions:
+    """The validated SweepOptions of the command line."""
+    from spanmorph_ros.analysis.sweep import SweepOptions
+
+    values = _option_values(args)
     try:
         return build(SweepOptions, values)
     except ConfigError as exc:
         if exc.key == "supply":  # given in bar gauge, checked in Pa
-            spec = next(s for name, _, _, s in iter_specs(SweepOptions) if name == "supply")
-            raise UsageError(f"--supply {args.supply:g} bar is not in the allowed range "
-                             f"[{spec.lo / BAR:g}, {spec.hi / BAR:g}] bar gauge") from None
+            raise _supply_out_of_range(args.supply) from None
         raise UsageError(f"bad sweep option {exc}") from None
 
 
-def run_sweep(args: argparse.Namespace) -> int:
-    """Run or read the sweep, analyse it, write results.json + figures, print the summary."""
-    from spanmorph_ros.analysis import sweep
-    from spanmorph_ros.analysis.experiments import Progress
+def _joints(text: str) -> list[str]:
+    """The distinct joint names of ``--joint``."""
     from spanmorph_ros.core.plant.rig import JOINTS
-    from spanmorph_ros.graph import default_config
 
-    joints = [j.strip() for j in args.joint.split(",") if j.strip()]
+    joints = [j.strip() for j in text.split(",") if j.strip()]
     if not joints or any(j not in JOINTS for j in joints) or len(set(joints)) != len(joints):
-        raise UsageError(f"--joint {args.joint!r}: expected distinct names from {', '.join(JOINTS)}")
-    options = _options(args)
+        raise UsageError(f"--joint {text!r}: expected distinct names from {', '.join(JOINTS)}")
+    return joints
+
+
+def _check_backend_flags(args: argparse.Namespace) -> None:
+    """Refuse a --live, --port or topic flag the chosen backend does not use."""
     if args.backend == "serial" and not args.live:
         raise UsageError("--backend serial runs through the live graph: add --live")
     if args.live and args.backend == "bag":
@@ -125,43 +152,89 @@ def run_sweep(args: argparse.Namespace) -> int:
         raise UsageError("--port is for --live --backend serial")
     if (args.command_topic or args.state_topic) and args.backend != "bag":
         raise UsageError("--command-topic and --state-topic are for --backend bag")
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse an --out that is not a folder, and a --bag without --backend bag (or the reverse)."""
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a directory")
+    if args.backend != "bag" and args.bag is not None:
+        raise UsageError("--bag is for --backend bag")
+    if args.backend == "bag" and args.bag is None:
+        raise UsageError("--backend bag needs --bag PATH")
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    """Run or read the sweep, analyse it, write results.json + figures, print the summary."""
+    from spanmorph_ros.analysis import sweep
+
+    joints = _joints(args.joint)
+    options = _options(args)
+    _check_backend_flags(args)
+    _check_paths(args)
     wall = time.perf_counter()
     try:
-        if args.live:
-            if args.bag is not None:
-                raise UsageError("--bag is for --backend bag")
-            records, source = _live(args, joints, options)
-        elif args.backend == "sim":
-            if args.bag is not None:
-                raise UsageError("--bag is for --backend bag")
-            config = args.config or default_config()
-            params = _checked_plant(config, joints, args.supply)
-            sweep.plan(options)  # Nyquist and cycle checks before any work
-            records = sweep.run_sim_sweep(params, joints, options, workers=args.workers,
-                                          progress=Progress(f"sweep {','.join(joints)}", after=0.5))
-            centres = {j: getattr(params, j).valve.u_centre for j in joints}
-            source: dict[str, Any] = {"backend": "sim", "config": str(config), "supply_bar": args.supply,
-                                      "valve_centre_V": centres}
-        else:
-            if args.bag is None:
-                raise UsageError("--backend bag needs --bag PATH")
-            topics = sweep.SweepTopics(**{k: v for k, v in (("command", args.command_topic),
-                                                            ("state", args.state_topic)) if v})
-            records = sweep.read_bag_sweep(args.bag, joints, options, topics)
-            source = {"backend": "bag", "bag": str(args.bag), "valve_centre_V": options.u_centre,
-                      "command_topic": topics.command, "state_topic": topics.state}
+        records, source = _acquire(args, joints, options)
         acquired = time.perf_counter() - wall
         results = {j: sweep.analyse(j, recs, options) for j, recs in records.items()}
     except (SysidError, BagError, ConfigError) as exc:
         raise UsageError(str(exc)) from None
     args.out.mkdir(parents=True, exist_ok=True)
-    source.update(acquisition_wall_s=round(acquired, 3), analysis_wall_s=round(time.perf_counter() - wall
-                                                                               - acquired, 3))
-    paths = [sweep.write_results(args.out / "results.json", sweep.to_json(results, options, source)),
-             sweep.plot_bode(results, args.out / "bode.png"),
-             sweep.plot_validation(results, args.out / "validation.png", options)]
+    source.update(acquisition_wall_s=round(acquired, 3),
+                  analysis_wall_s=round(time.perf_counter() - wall - acquired, 3))
+    paths = _write(args.out, results, options, source)
+    return _report(results, paths, wall, acquired)
+
+
+def _acquire(args: argparse.Namespace, joints: list[str], options: SweepOptions) -> Acquired:
+    """The sweep of the chosen backend: run live, simulated offline or read from --bag."""
+    if args.live:
+        return _live(args, joints, options)
+    if args.backend == "sim":
+        return _simulate(args, joints, options)
+    return _read_bag(args, joints, options)
+
+
+def _simulate(args: argparse.Namespace, joints: list[str], options: SweepOptions) -> Acquired:
+    """Run the sweep on the offline simulated bench, ``--workers`` processes."""
+    from spanmorph_ros.analysis import sweep
+    from spanmorph_ros.analysis.experiments import Progress
+    from spanmorph_ros.graph import default_config
+
+    config = args.config or default_config()
+    params = _checked_plant(config, joints, args.supply)
+    sweep.plan(options)  # Nyquist and cycle checks before any work
+    records = sweep.run_sim_sweep(params, joints, options, workers=args.workers,
+                                  progress=Progress(f"sweep {','.join(joints)}", after=0.5))
+    centres = {j: getattr(params, j).valve.u_centre for j in joints}
+    return records, {"backend": "sim", "config": str(config), "supply_bar": args.supply,
+                     "valve_centre_V": centres}
+
+
+def _read_bag(args: argparse.Namespace, joints: list[str], options: SweepOptions) -> Acquired:
+    """Read a recorded sweep from ``--bag`` (topics as ``--command-topic``/``--state-topic`` give)."""
+    from spanmorph_ros.analysis import sweep
+
+    topics = sweep.SweepTopics(**{k: v for k, v in (("command", args.command_topic),
+                                                    ("state", args.state_topic)) if v})
+    records = sweep.read_bag_sweep(args.bag, joints, options, topics)
+    return records, {"backend": "bag", "bag": str(args.bag), "valve_centre_V": options.u_centre,
+                     "command_topic": topics.command, "state_topic": topics.state}
+
+
+def _write(out: Path, results: dict[str, JointResult], options: SweepOptions,
+           source: dict[str, Any]) -> list[Path]:
+    """Write results.json, bode.png and validation.png into ``out``; their paths."""
+    from spanmorph_ros.analysis import sweep
+
+    return [sweep.write_results(out / "results.json", sweep.to_json(results, options, source)),
+            sweep.plot_bode(results, out / "bode.png"),
+            sweep.plot_validation(results, out / "validation.png", options)]
+
+
+def _report(results: dict[str, JointResult], paths: list[Path], wall: float, acquired: float) -> int:
+    """Print the summaries, the written paths and the wall time (``wall``: perf_counter at the start,
+    ``acquired``: acquisition time [s]); exit code 0, or 1 if no band model was fitted."""
     for r in results.values():
         print(format_summary(r))
     for path in paths:
@@ -173,7 +246,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     return 0 if fitted else 1
 
 
-def _checked_plant(config: Path, joints: list[str], supply_bar: float) -> Any:
+def _checked_plant(config: Path, joints: list[str], supply_bar: float) -> PlantParams:
     """The plant of ``config``; refuses a supply [bar gauge] above a swept joint's muscle limit."""
     from spanmorph_ros.core.plant.rig import load_plant_params
 
@@ -186,8 +259,8 @@ def _checked_plant(config: Path, joints: list[str], supply_bar: float) -> Any:
     return params
 
 
-def _live(args: argparse.Namespace, joints: list[str], options: Any) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Run the sweep through the live graph, one bag per joint; its records and results.json source."""
+def _live(args: argparse.Namespace, joints: list[str], options: SweepOptions) -> Acquired:
+    """Run the sweep through the live graph, one bag per joint under ``--out``."""
     from spanmorph_ros.analysis import sweep
     from spanmorph_ros.analysis.experiments import Progress
     from spanmorph_ros.analysis.live_sweep import run_live_sweep
@@ -200,7 +273,7 @@ def _live(args: argparse.Namespace, joints: list[str], options: Any) -> tuple[di
     args.out.mkdir(parents=True, exist_ok=True)
     runs = run_live_sweep(joints, options, args.out, config, backend=args.backend, port=args.port,
                           progress=Progress(f"live sweep {','.join(joints)}", after=0.5))
-    records: dict[str, Any] = {}
+    records: dict[str, list[Dataset]] = {}
     for run in runs:
         records.update(sweep.read_bag_sweep(run.bag, [run.joint], options))
     source: dict[str, Any] = {
@@ -218,28 +291,41 @@ def _live(args: argparse.Namespace, joints: list[str], options: Any) -> tuple[di
     return records, source
 
 
-def format_summary(r: Any) -> str:
+def format_summary(r: JointResult) -> str:
     """The per-frequency table, the band models and the amplitude-error matrix of one joint."""
     lines = [f"{r.joint}: frequency response (angle vs valve voltage; gain deg/V, phase deg)",
              f"{'w [rad/s]':>9} {'gain':>7} {'phase':>7} {'amp [deg]':>9} {'R^2':>6}  flags"]
-    for p in r.points:
-        lines.append(f"{p.nominal:>9g} {math.degrees(p.point.gain):>7.3f} "
-                     f"{math.degrees(p.point.phase):>7.1f} {math.degrees(p.point.y_amplitude):>9.2f} "
-                     f"{p.point.r2:>6.3f}  {'; '.join(p.problems)}")
+    lines += [_point_line(p) for p in r.points]
     lines.append("band models (rad/V, s); R^2 per record of the band")
-    for b in r.bands:
-        if b.fit is None:
-            lines.append(f"  {b.band.name:>6}: none: {'; '.join(b.problems)}")
-            continue
-        r2 = ", ".join(f"{w:g}: {v:.3f}" for w, v in zip(b.freqs, b.fit.r2, strict=True))
-        flag = (f"  FLAGGED: {'; '.join(b.problems)}" if b.problems else "") + \
-            (f"  ({'; '.join(b.notes)})" if b.notes else "")
-        lines.append(f"  {b.band.name:>6}: {b.fit.model.describe():<32} R^2 {r2}{flag}")
-    names = [b.band.name for b in r.bands if b.fit is not None]
-    if names:
-        freqs = [p.nominal for p in r.points]
-        lines.append("validation: amplitude error [%] of each band model (rows) at each frequency")
-        lines.append(" " * 8 + "".join(f"{w:>7g}" for w in freqs))
-        for n in names:
-            lines.append(f"{n:>8}" + "".join(f"{r.validation[(n, w)].amplitude_error:>7.0f}" for w in freqs))
+    lines += [_band_line(b) for b in r.bands]
+    lines += _validation_lines(r)
     return "\n".join(lines)
+
+
+def _point_line(p: PointResult) -> str:
+    """One frequency's row: w [rad/s], gain [deg/V], phase [deg], angle amplitude [deg], R^2, flags."""
+    return (f"{p.nominal:>9g} {math.degrees(p.point.gain):>7.3f} "
+            f"{math.degrees(p.point.phase):>7.1f} {math.degrees(p.point.y_amplitude):>9.2f} "
+            f"{p.point.r2:>6.3f}  {'; '.join(p.problems)}")
+
+
+def _band_line(b: BandResult) -> str:
+    """One band's model (rad/V, s) with the R^2 of each of its records, its flags and notes."""
+    if b.fit is None:
+        return f"  {b.band.name:>6}: none: {'; '.join(b.problems)}"
+    r2 = ", ".join(f"{w:g}: {v:.3f}" for w, v in zip(b.freqs, b.fit.r2, strict=True))
+    flag = (f"  FLAGGED: {'; '.join(b.problems)}" if b.problems else "") + \
+        (f"  ({'; '.join(b.notes)})" if b.notes else "")
+    return f"  {b.band.name:>6}: {b.fit.model.describe():<32} R^2 {r2}{flag}"
+
+
+def _validation_lines(r: JointResult) -> list[str]:
+    """The amplitude-error matrix [%]: a row per fitted band model, a column per frequency [rad/s]."""
+    names = [b.band.name for b in r.bands if b.fit is not None]
+    if not names:
+        return []
+    freqs = [p.nominal for p in r.points]
+    return ["validation: amplitude error [%] of each band model (rows) at each frequency",
+            " " * 8 + "".join(f"{w:>7g}" for w in freqs),
+            *(f"{n:>8}" + "".join(f"{r.validation[(n, w)].amplitude_error:>7.0f}" for w in freqs)
+              for n in names)]

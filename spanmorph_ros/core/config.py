@@ -20,7 +20,7 @@ import dataclasses
 import math
 import re
 import typing
-from collections.abc import Hashable, Iterator, Mapping
+from collections.abc import Callable, Hashable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -102,31 +102,59 @@ def _field_types(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
-def _check_scalar(kind: type, value: Any, spec: Spec, key: str, source: str | Path | None) -> Any:
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(key, f"expected true or false, got {value!r}", source)
-        return value
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(key, f"expected an integer, got {value!r}", source)
-    elif kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(key, f"expected a number, got {value!r}", source)
-        value = float(value)
-        if math.isnan(value):
-            raise ConfigError(key, f"NaN is not allowed; allowed {spec.describe_range()}", source)
-    elif kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(key, f"expected a string, got {value!r}", source)
-        if spec.choices is not None and value not in spec.choices:
-            raise ConfigError(key, f"{value!r} is not allowed; allowed {spec.describe_range()}", source)
-        return value
-    else:  # pragma: no cover - schema authoring error
-        raise TypeError(f"unsupported parameter type {kind!r} for {key}")
+def _check_range(value: float, spec: Spec, key: str, source: str | Path | None) -> None:
+    """Raise ConfigError unless ``spec.lo <= value <= spec.hi`` (in the field's unit; None is unbounded)."""
     if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
         raise ConfigError(key, f"{value!r} is out of range; allowed {spec.describe_range()}", source)
+
+
+def _check_bool(value: Any, spec: Spec, key: str, source: str | Path | None) -> bool:
+    """``value`` if it is a YAML boolean."""
+    if not isinstance(value, bool):
+        raise ConfigError(key, f"expected true or false, got {value!r}", source)
     return value
+
+
+def _check_int(value: Any, spec: Spec, key: str, source: str | Path | None) -> int:
+    """``value`` if it is an integer (not a boolean) within the range of ``spec``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(key, f"expected an integer, got {value!r}", source)
+    _check_range(value, spec, key, source)
+    return value
+
+
+def _check_float(value: Any, spec: Spec, key: str, source: str | Path | None) -> float:
+    """``value`` as a float if it is a number (not a boolean, not NaN) within the range of ``spec``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, f"expected a number, got {value!r}", source)
+    number = float(value)
+    if math.isnan(number):
+        raise ConfigError(key, f"NaN is not allowed; allowed {spec.describe_range()}", source)
+    _check_range(number, spec, key, source)
+    return number
+
+
+def _check_str(value: Any, spec: Spec, key: str, source: str | Path | None) -> str:
+    """``value`` if it is a string, and one of ``spec.choices`` when the field is an enumeration."""
+    if not isinstance(value, str):
+        raise ConfigError(key, f"expected a string, got {value!r}", source)
+    if spec.choices is not None and value not in spec.choices:
+        raise ConfigError(key, f"{value!r} is not allowed; allowed {spec.describe_range()}", source)
+    return value
+
+
+_SCALAR_CHECKS: dict[type, Callable[[Any, Spec, str, str | Path | None], Any]] = {
+    bool: _check_bool, int: _check_int, float: _check_float, str: _check_str,
+}
+"""Checker of a scalar field by its type hint."""
+
+
+def _check_scalar(kind: type, value: Any, spec: Spec, key: str, source: str | Path | None) -> Any:
+    """``value`` checked as a scalar field of type ``kind`` (bool, int, float or str), as built."""
+    check = _SCALAR_CHECKS.get(kind)
+    if check is None:  # pragma: no cover - schema authoring error
+        raise TypeError(f"unsupported parameter type {kind!r} for {key}")
+    return check(value, spec, key, source)
 
 
 def check_value(hint: Any, value: Any, spec: Spec, key: str, source: str | Path | None = None) -> Any:
@@ -305,6 +333,65 @@ def flatten(tree: Mapping[Any, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+_ALLOWED_FILE = "allowed a ROS params YAML file"
+
+
+def _read_text(path: Path) -> str:
+    """The UTF-8 text of ``path``; any failure is a one-line ConfigError naming the file."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("<file>", "no such file", path) from None
+    except IsADirectoryError:
+        raise ConfigError("", f"is a directory; {_ALLOWED_FILE}", path) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("", f"not a text file (byte {exc.object[exc.start]:#04x} at offset {exc.start} is "
+                          f"not UTF-8); {_ALLOWED_FILE}", path) from None
+    except OSError as exc:
+        raise ConfigError("", f"{exc.strerror.lower() if exc.strerror else exc}", path) from None
+
+
+def _load_document(text: str, path: Path) -> Mapping[Any, Any]:
+    """The top-level mapping of a params file's ``text``, read by :class:`ParamsLoader`.
+
+    Raises:
+        ConfigError: ``text`` holds a control character, is not YAML, is empty or not a mapping
+            (YAML errors name ``path:line:column``).
+    """
+    try:
+        doc = yaml.load(text, Loader=ParamsLoader)  # a SafeLoader
+    except yaml.reader.ReaderError as exc:  # a control character: the other loader errors are marked
+        raise ConfigError("", f"not a text file (character {exc.character:#04x} at offset {exc.position}); "
+                          f"{_ALLOWED_FILE}", path) from None
+    except yaml.YAMLError as exc:
+        mark, problem = yaml_problem(exc)
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
+        raise ConfigError("", f"YAML syntax error: {problem}", f"{path}{where}") from None
+    if doc is None:
+        raise ConfigError("", "empty file: no parameters at all; allowed a mapping of node names to "
+                          "{ros__parameters: ...}", path)
+    if not isinstance(doc, Mapping):
+        raise ConfigError("<file>", "expected a mapping of node names to {ros__parameters: ...}", path)
+    return doc
+
+
+def _section_params(name: str, body: Any, path: Path) -> dict[str, Any]:
+    """Section ``name``'s parameters by dotted name; its ``body`` must be ``{ros__parameters: mapping}``."""
+    if not isinstance(body, Mapping) or "ros__parameters" not in body:
+        raise ConfigError(name, "expected a 'ros__parameters' mapping", path)
+    extra = sorted(str(k) for k in body if k != "ros__parameters")
+    if extra:
+        raise ConfigError(name, f"unexpected {', '.join(extra)} beside ros__parameters (nested "
+                          "namespaces are not supported: name the node /NAMESPACE/NODE)", path)
+    tree = body["ros__parameters"]
+    if tree is not None and not isinstance(tree, Mapping):
+        raise ConfigError(name, "expected a 'ros__parameters' mapping", path)
+    try:
+        return flatten(tree or {})
+    except ConfigError as exc:
+        raise ConfigError(exc.key, exc.problem, f"{path}: {name}") from None
+
+
 def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """Every section of a ROS params-format YAML file: its name as written -> parameters by dotted name.
 
@@ -316,48 +403,8 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
             not a mapping of sections, or a section is not ``{ros__parameters: mapping}``.
     """
     path = Path(path)
-    allowed = "allowed a ROS params YAML file"
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError("<file>", "no such file", path) from None
-    except IsADirectoryError:
-        raise ConfigError("", f"is a directory; {allowed}", path) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError("", f"not a text file (byte {exc.object[exc.start]:#04x} at offset {exc.start} is "
-                          f"not UTF-8); {allowed}", path) from None
-    except OSError as exc:
-        raise ConfigError("", f"{exc.strerror.lower() if exc.strerror else exc}", path) from None
-    try:
-        doc = yaml.load(text, Loader=ParamsLoader)  # a SafeLoader
-    except yaml.reader.ReaderError as exc:  # a control character: the other loader errors are marked
-        raise ConfigError("", f"not a text file (character {exc.character:#04x} at offset {exc.position}); "
-                          f"{allowed}", path) from None
-    except yaml.YAMLError as exc:
-        mark, problem = yaml_problem(exc)
-        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
-        raise ConfigError("", f"YAML syntax error: {problem}", f"{path}{where}") from None
-    if doc is None:
-        raise ConfigError("", "empty file: no parameters at all; allowed a mapping of node names to "
-                          "{ros__parameters: ...}", path)
-    if not isinstance(doc, Mapping):
-        raise ConfigError("<file>", "expected a mapping of node names to {ros__parameters: ...}", path)
-    sections: dict[str, dict[str, Any]] = {}
-    for name, body in doc.items():
-        if not isinstance(body, Mapping) or "ros__parameters" not in body:
-            raise ConfigError(str(name), "expected a 'ros__parameters' mapping", path)
-        extra = sorted(str(k) for k in body if k != "ros__parameters")
-        if extra:
-            raise ConfigError(str(name), f"unexpected {', '.join(extra)} beside ros__parameters (nested "
-                              "namespaces are not supported: name the node /NAMESPACE/NODE)", path)
-        tree = body["ros__parameters"]
-        if tree is not None and not isinstance(tree, Mapping):
-            raise ConfigError(str(name), "expected a 'ros__parameters' mapping", path)
-        try:
-            sections[str(name)] = flatten(tree or {})
-        except ConfigError as exc:
-            raise ConfigError(exc.key, exc.problem, f"{path}: {name}") from None
-    return sections
+    doc = _load_document(_read_text(path), path)
+    return {str(name): _section_params(str(name), body, path) for name, body in doc.items()}
 
 
 def read_ros_params(path: str | Path, node: str | None = None) -> dict[str, Any]:

@@ -1,6 +1,6 @@
 """Forward and inverse kinematics of the planar 3-link wing (paper Table 1, eqs 13-17).
 
-Conventions (model.md §3): x0 points span-wise outboard, y0 chord-wise toward the folded
+Conventions (docs/model.md §3): x0 points span-wise outboard, y0 chord-wise toward the folded
 tip; angles are measured from +x0 toward +y0. The absolute link angles are
 phi1 = theta0, phi2 = theta0 - theta1 and phi3 = theta0 - theta1 + theta2 = theta3, where
 theta1 (elbow) and theta2 (wrist) are flexion angles (0 = straight, pi = folded).
@@ -98,9 +98,8 @@ class KinematicsParams:
             lo, hi = getattr(self, name)
             if not lo < hi:
                 raise ConfigError(name, f"expected [min, max] with min < max, got {[lo, hi]}")
-        if self.ik_mode != "general_3r" and _linked_range(self) is None:
-            raise ConfigError("wrist_range", f"{self.ik_mode} links theta2 = theta1, so elbow_range and "
-                              "wrist_range must overlap")
+        if self.ik_mode != "general_3r":
+            _linked_range(self)
         if any(s not in (-1.0, 1.0) for s in self.datum_sign):
             raise ConfigError("datum_sign", f"expected -1 or 1 per joint, got {list(self.datum_sign)}")
 
@@ -176,6 +175,7 @@ def inverse(x3: float, y3: float, theta3: float, params: KinematicsParams) -> Ik
     if params.elbow_branch == "negative":
         flex = -flex
     phi1 = math.atan2(py, px) + math.atan2(l2 * math.sin(flex), l1 + l2 * math.cos(flex))
+    joints: list[tuple[str, float, tuple[float, float]]]
     if mode == "general_3r":
         joints = [("shoulder theta0", phi1, params.shoulder_range),
                   ("elbow theta1", flex, params.elbow_range),
@@ -184,7 +184,7 @@ def inverse(x3: float, y3: float, theta3: float, params: KinematicsParams) -> Ik
         shoulder = phi1 if mode == "coupled_xy" else theta3  # eq 16 in paper_literal
         joints = [("shoulder theta0", shoulder, params.shoulder_range),
                   ("elbow theta1 = wrist theta2 (linked)", flex, _linked_range(params))]
-    limited = []
+    limited: list[float] = []
     for name, value, (lo, hi) in joints:
         value = (lo + hi) / 2.0 + math.remainder(value - (lo + hi) / 2.0, _TWO_PI)
         if not lo - ANGLE_TOL <= value <= hi + ANGLE_TOL:
@@ -194,9 +194,8 @@ def inverse(x3: float, y3: float, theta3: float, params: KinematicsParams) -> Ik
             clamped = True
             value = min(max(value, lo), hi)
         limited.append(value)
-    if mode != "general_3r":
-        limited.append(limited[1])
-    return IkSolution(*limited, clamped=clamped, mode=mode)
+    wrist = limited[2] if mode == "general_3r" else limited[1]
+    return IkSolution(limited[0], limited[1], wrist, clamped=clamped, mode=mode)
 
 
 def datum_angles(solution: IkSolution, params: KinematicsParams) -> tuple[float, float, float]:
@@ -205,7 +204,15 @@ def datum_angles(solution: IkSolution, params: KinematicsParams) -> tuple[float,
     return (s0 * (solution.shoulder - c0), s1 * (solution.elbow - c1), s2 * (solution.wrist - c2))
 
 
-def _linked_range(params: KinematicsParams) -> tuple[float, float] | None:
+def _linked_range(params: KinematicsParams) -> tuple[float, float]:
+    """[min, max] [rad] that theta1 must respect when theta2 = theta1: the overlap of both ranges.
+
+    Raises:
+        ConfigError: ``elbow_range`` and ``wrist_range`` do not overlap.
+    """
     lo = max(params.elbow_range[0], params.wrist_range[0])
     hi = min(params.elbow_range[1], params.wrist_range[1])
-    return (lo, hi) if lo <= hi else None
+    if lo > hi:
+        raise ConfigError("wrist_range", f"{params.ik_mode} links theta2 = theta1, so elbow_range and "
+                          "wrist_range must overlap")
+    return lo, hi

@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Sequence
 
 LOCKSTEP_DOC = ("run in lockstep with the simulated plant (valve_driver sim.lockstep): timeouts by "
-                "message stamps, span_command ticks on /clock, joint_pid pairs targets by stamp "
+                "message stamps, span_command ticks on /rig/raw, joint_pid pairs targets by stamp "
                 "(read-only)")
 """Description of the ``lockstep`` parameter of span_command, joint_pid and potentiometer_publisher."""
 

@@ -190,9 +190,7 @@ class Pid:
             PidTimeStepError: ``dt`` is negative, infinite or NaN.
         """
         if not 0.0 < dt < math.inf:
-            if dt == 0.0:
-                return self._output
-            raise PidTimeStepError(dt)
+            return self._idle(dt)
         sign = self._sign
         e = sign * (setpoint - measurement)
         p = self._kp * e
@@ -209,7 +207,15 @@ class Pid:
             return self._hold(dt, setpoint, measurement, feedforward)
         u_min = self._u_min
         u_max = self._u_max
-        u = u_min if v < u_min else u_max if v > u_max else v
+        if v < u_min:
+            u = u_min
+            winding = e < 0.0  # the error pushes further into saturation
+        elif v > u_max:
+            u = u_max
+            winding = e > 0.0
+        else:
+            u = v
+            winding = False
 
         ki = self._ki
         if ki > 0.0:
@@ -217,7 +223,7 @@ class Pid:
             if strategy == _BACK_CALCULATION:
                 gain = dt * self._inv_t_track
                 i_next = i + ki * e * dt + (gain if gain < 1.0 else 1.0) * (u - v)
-            elif strategy == _CONDITIONAL and ((v > u_max and e > 0.0) or (v < u_min and e < 0.0)):
+            elif strategy == _CONDITIONAL and winding:
                 i_next = i  # saturated, and integrating would push further into saturation
             else:
                 i_next = i + ki * e * dt
@@ -237,7 +243,18 @@ class Pid:
         self._held = False
         return u
 
+    def _idle(self, dt: float) -> float:
+        """The last output [V] for ``dt = 0`` s (nothing changes); any other ``dt`` not in (0, inf) raises.
+
+        Raises:
+            PidTimeStepError: ``dt`` is negative, infinite or NaN.
+        """
+        if dt == 0.0:
+            return self._output
+        raise PidTimeStepError(dt)
+
     def _hold(self, dt: float, setpoint: float, measurement: float, feedforward: float) -> float:
+        """Reject a non-finite update: add ``dt`` [s] to the gap, count the fault; the last output [V]."""
         self._gap += dt
         self._held = True
         self._fault_count += 1

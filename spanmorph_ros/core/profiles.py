@@ -22,7 +22,7 @@ from __future__ import annotations
 import bisect
 import csv
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,6 +81,33 @@ class SpanTable:
         return xa + (xb - xa) * (t - ta) / (tb - ta)
 
 
+def _content_rows(text: str) -> Iterator[tuple[int, list[str]]]:
+    """(line number, stripped cells) of each CSV row of ``text`` that is neither blank nor a ``#`` comment."""
+    for number, row in enumerate(csv.reader(text.splitlines()), start=1):
+        cells = [c.strip() for c in row]
+        if any(cells) and not cells[0].startswith("#"):
+            yield number, cells
+
+
+def _parse_row(cells: list[str], where: str, path: Path, header_allowed: bool) -> tuple[float, float] | None:
+    """The (time [s], span [%]) of a content row, or None if it is the header (allowed as the first row).
+
+    Raises:
+        ProfileError: not two columns, a cell is not a number (outside the header), or not finite.
+    """
+    if len(cells) != 2:
+        raise ProfileError(where, f"expected 2 columns (time_s, span_pct), got {len(cells)}", path)
+    try:
+        t, x = float(cells[0]), float(cells[1])
+    except ValueError:
+        if header_allowed:
+            return None
+        raise ProfileError(where, f"not a number: {','.join(cells)!r}", path) from None
+    if not (math.isfinite(t) and math.isfinite(x)):
+        raise ProfileError(where, f"time and span must be finite, got {t!r}, {x!r}", path)
+    return t, x
+
+
 def read_table(path: Path) -> SpanTable:
     """Read a CSV span table of ``time_s, span_pct`` rows (``#`` comments, blank lines, one header allowed).
 
@@ -94,26 +121,14 @@ def read_table(path: Path) -> SpanTable:
         raise ProfileError("csv", f"cannot read: {exc.strerror or exc}", path) from None
     times: list[float] = []
     spans: list[float] = []
-    header_allowed = True
-    for number, row in enumerate(csv.reader(text.splitlines()), start=1):
-        cells = [c.strip() for c in row]
-        if not any(cells) or cells[0].startswith("#"):
+    for index, (number, cells) in enumerate(_content_rows(text)):
+        where = f"line {number}"
+        point = _parse_row(cells, where, path, header_allowed=index == 0)
+        if point is None:
             continue
-        if len(cells) != 2:
-            raise ProfileError(f"line {number}", f"expected 2 columns (time_s, span_pct), got {len(cells)}",
-                               path)
-        try:
-            t, x = float(cells[0]), float(cells[1])
-        except ValueError:
-            if header_allowed:
-                header_allowed = False
-                continue
-            raise ProfileError(f"line {number}", f"not a number: {','.join(cells)!r}", path) from None
-        header_allowed = False
-        if not (math.isfinite(t) and math.isfinite(x)):
-            raise ProfileError(f"line {number}", f"time and span must be finite, got {t!r}, {x!r}", path)
+        t, x = point
         if times and t <= times[-1]:
-            raise ProfileError(f"line {number}", f"time {t:g} s is not after {times[-1]:g} s", path)
+            raise ProfileError(where, f"time {t:g} s is not after {times[-1]:g} s", path)
         times.append(t)
         spans.append(x)
     if len(times) < 2:

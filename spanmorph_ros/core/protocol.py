@@ -547,9 +547,9 @@ HostMessage = Hello | SetValves | Heartbeat | Configure
 BoardMessage = HelloAck | Sample | Status | Ack | Nack
 Message = HostMessage | BoardMessage
 
-_CLASSES: tuple[type[_Message], ...] = (Hello, SetValves, Heartbeat, Configure,
-                                        HelloAck, Sample, Status, Ack, Nack)
-_TABLES: dict[Direction | None, dict[int, type[_Message]]] = {
+_CLASSES: tuple[type[Message], ...] = (Hello, SetValves, Heartbeat, Configure,
+                                       HelloAck, Sample, Status, Ack, Nack)
+_TABLES: dict[Direction | None, dict[int, type[Message]]] = {
     None: {cls.TYPE: cls for cls in _CLASSES},
     **{d: {cls.TYPE: cls for cls in _CLASSES if direction_of(cls.TYPE) is d} for d in Direction},
 }
@@ -588,7 +588,7 @@ def decode(frame: bytes, direction: Direction | None = None) -> Frame:
     return _parse(cobs_decode(frame), _TABLES[direction])
 
 
-def _parse(raw: bytes, table: dict[int, type[_Message]]) -> Frame:
+def _parse(raw: bytes, table: dict[int, type[Message]]) -> Frame:
     n = len(raw)
     if n < HEADER_SIZE + CRC_SIZE:
         raise CrcError(f"frame of {n} bytes is too short for header and CRC (4 bytes)")

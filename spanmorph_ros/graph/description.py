@@ -14,17 +14,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, TypedDict, cast
 
 from spanmorph_ros.backends.base import BACKENDS as BACKEND_MODULES
 from spanmorph_ros.core.config import ConfigError, Spec, check_value, parse_value
 from spanmorph_ros.graph.parameters import NODE_PARAMETERS, check_files, check_set
+from spanmorph_ros.ros.dds import DEFAULT_DISCOVERY, DISCOVERY_ENV, DISCOVERY_RANGES
 
 PACKAGE = "spanmorph_ros"
-DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
-DEFAULT_DISCOVERY = "LOCALHOST"
-DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
-"""The values rmw accepts for :data:`DISCOVERY_ENV`."""
 BACKENDS = tuple(BACKEND_MODULES)
 RECORDER = "recorder"
 """Module and node name of the recorder, which runs only with ``record``."""
@@ -229,6 +226,120 @@ def _rate_spec() -> Spec:
     return NODE_PARAMETERS["valve_driver"].params("sim")["sim.real_time_factor"].spec
 
 
+class GraphValues(TypedDict):
+    """The typed argument values :func:`build_graph` works on, by name (see :func:`arguments`)."""
+
+    backend: str
+    port: str | None
+    config: Path | str | None
+    params: Sequence[Path | str]
+    record: bool
+    bag: Path | str | None
+    sim_time: bool
+    rate: float
+    """Real-time factor of the simulation [1]."""
+    lockstep: bool
+    set: Sequence[str]
+    discovery_range: str
+
+
+def _with_defaults(values: Mapping[str, object]) -> GraphValues:
+    """``values`` over every argument's default, as :class:`GraphValues`."""
+    # The values are typed by their arguments' kinds (Argument.parse, bringup's options), which the
+    # per-name table of Mapping[str, object] does not carry: the cast states that contract.
+    return cast(GraphValues, {**parse_launch({}), **values})
+
+
+def _check_choices(values: Mapping[str, object]) -> None:
+    """Refuse a value outside its argument's choices."""
+    for a in arguments():
+        if a.choices is not None and values[a.name] not in a.choices:
+            raise GraphError(f"{a.name}: {values[a.name]!r} is not one of {', '.join(a.choices)}")
+
+
+def _check_combination(v: GraphValues) -> None:
+    """Refuse an argument this graph would not use (``port``, ``bag``, ``lockstep``, ``rate``)."""
+    if v["port"] and v["backend"] != "serial":
+        raise GraphError(f"port: {v['port']} applies only with backend serial")
+    if v["bag"] and not v["record"]:
+        raise GraphError(f"bag: {v['bag']} applies only with record")
+    if v["lockstep"] and v["backend"] != "sim":
+        raise GraphError(f"lockstep: the simulated plant only; backend {v['backend']} runs on its own clock")
+    if v["rate"] != DEFAULT_RATE and v["lockstep"]:
+        raise GraphError(f"rate: {v['rate']:g} applies only without lockstep (it runs as fast as the graph "
+                         "answers)")
+    if v["rate"] != DEFAULT_RATE and not v["sim_time"]:
+        raise GraphError(f"rate: {v['rate']:g} applies only with sim_time")
+
+
+def _params_files(config: Path | str | None, params: Sequence[Path | str]) -> tuple[Path, ...]:
+    """``config`` (None or empty: :func:`default_config`), then ``params``, resolved.
+
+    Raises:
+        GraphError: an empty path in ``params``, a file that does not exist.
+    """
+    if any(not str(p).strip() for p in params):
+        raise GraphError("params: an empty path is not allowed; give a params file")
+    files = tuple(Path(p).resolve() for p in [config or default_config(), *params])
+    for path in files:
+        if not path.exists():
+            raise GraphError(f"params file {path} does not exist")
+    return files
+
+
+def _bag_folder(bag: Path | str | None) -> Path:
+    """The recorder's bag folder: ``bag``, or (None or empty) a UTC-timestamped folder in :data:`BAG_DIR`.
+
+    Raises:
+        GraphError: the folder already exists.
+    """
+    folder = Path(bag or BAG_DIR / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ"))
+    if folder.exists():
+        raise GraphError(f"bag folder {folder} already exists")
+    return folder
+
+
+def _check_settings(rate: float, overrides: Sequence[Override], files: Sequence[Path],
+                    nodes: Sequence[NodeSpec], optional: Mapping[str, str]) -> list[str]:
+    """Check ``rate`` [1], each ``set`` and each params file against ``nodes`` (not started: ``optional``).
+
+    Returns:
+        The notes of :func:`~spanmorph_ros.graph.parameters.check_files`.
+
+    Raises:
+        GraphError: as the checks' ConfigError says.
+    """
+    try:
+        check_value(float, rate, _rate_spec(), "rate")
+        for o in overrides:
+            check_set(o.item, o.node, o.param, o.value, nodes, optional)
+        return check_files(files, nodes, [*nodes, *(NodeSpec(name, name) for name in optional)])
+    except ConfigError as exc:
+        raise GraphError(str(exc)) from None
+
+
+def _clock_params(module: str, v: GraphValues) -> dict[str, str]:
+    """The parameters that put node ``module`` on sim time and in lockstep, as ``v`` asks."""
+    params = {}
+    if v["sim_time"] or v["lockstep"]:
+        params["use_sim_time"] = "true"
+        if module == "valve_driver":
+            params.update({"sim.publish_clock": "true", "sim.real_time_factor": str(float(v["rate"]))})
+    if v["lockstep"]:
+        if module == "valve_driver":
+            params["sim.lockstep"] = "true"
+        elif "lockstep" in NODE_PARAMETERS[module].singles:
+            params["lockstep"] = "true"
+    return params
+
+
+def _configured(node: NodeSpec, v: GraphValues, overrides: Sequence[Override]) -> NodeSpec:
+    """``node`` with its clock parameters, then the ``overrides`` for it (later values win)."""
+    params = {**node.params, **_clock_params(node.module, v)}
+    params.update({o.param: o.value for o in overrides if o.node == node.name})
+    return replace(node, params=params)
+
+
 def build_graph(values: Mapping[str, object]) -> Graph:
     """The graph for typed argument values by name (as :meth:`Argument.parse` types them; missing: default).
 
@@ -241,56 +352,16 @@ def build_graph(values: Mapping[str, object]) -> Graph:
             params file that does not exist or is not valid (unknown node or key, wrong type, YAML
             error, no parameters), a malformed, unknown or mistyped ``set``, an existing bag folder.
     """
-    v = {**parse_launch({}), **values}
-    for a in arguments():
-        if a.choices is not None and v[a.name] not in a.choices:
-            raise GraphError(f"{a.name}: {v[a.name]!r} is not one of {', '.join(a.choices)}")
-    if v["port"] and v["backend"] != "serial":
-        raise GraphError(f"port: {v['port']} applies only with backend serial")
-    if v["bag"] and not v["record"]:
-        raise GraphError(f"bag: {v['bag']} applies only with record")
-    if v["lockstep"] and v["backend"] != "sim":
-        raise GraphError(f"lockstep: the simulated plant only; backend {v['backend']} runs on its own clock")
-    if v["rate"] != DEFAULT_RATE and v["lockstep"]:
-        raise GraphError(f"rate: {v['rate']:g} applies only without lockstep (it runs as fast as the graph "
-                         "answers)")
-    if v["rate"] != DEFAULT_RATE and not v["sim_time"]:
-        raise GraphError(f"rate: {v['rate']:g} applies only with sim_time")
-    if any(not str(p).strip() for p in v["params"]):
-        raise GraphError("params: an empty path is not allowed; give a params file")
-    files = tuple(Path(p).resolve() for p in [v["config"] or default_config(), *v["params"]])
-    for path in files:
-        if not path.exists():
-            raise GraphError(f"params file {path} does not exist")
+    v = _with_defaults(values)
+    _check_choices(v)
+    _check_combination(v)
+    files = _params_files(v["config"], v["params"])
     nodes = rig_graph(v["backend"], v["port"] or None)
-    bag = None
-    if v["record"]:
-        bag = Path(v["bag"] or BAG_DIR / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ"))
-        if bag.exists():
-            raise GraphError(f"bag folder {bag} already exists")
+    bag = _bag_folder(v["bag"]) if v["record"] else None
+    if bag is not None:
         nodes.append(NodeSpec(RECORDER, RECORDER, {"output": str(bag), "all_topics": "true"}))
     optional = {} if v["record"] else {RECORDER: "it runs only with record"}
     overrides = parse_overrides(v["set"])
-    try:
-        check_value(float, v["rate"], _rate_spec(), "rate")
-        for o in overrides:
-            check_set(o.item, o.node, o.param, o.value, nodes, optional)
-        notes = check_files(files, nodes, [*nodes, *(NodeSpec(name, name) for name in optional)])
-    except ConfigError as exc:
-        raise GraphError(str(exc)) from None
-    out = []
-    for node in nodes:
-        params = dict(node.params)
-        if v["sim_time"] or v["lockstep"]:
-            params["use_sim_time"] = "true"
-            if node.module == "valve_driver":
-                params.update({"sim.publish_clock": "true", "sim.real_time_factor": str(float(v["rate"]))})
-        if v["lockstep"]:
-            if node.module == "valve_driver":
-                params["sim.lockstep"] = "true"
-            elif "lockstep" in NODE_PARAMETERS[node.module].singles:
-                params["lockstep"] = "true"
-        params.update({o.param: o.value for o in overrides if o.node == node.name})
-        out.append(replace(node, params=params))
-    return Graph(tuple(out), files, str(v["discovery_range"]), bag, tuple(notes))
-
+    notes = _check_settings(v["rate"], overrides, files, nodes, optional)
+    return Graph(tuple(_configured(node, v, overrides) for node in nodes), files, v["discovery_range"], bag,
+                 tuple(notes))

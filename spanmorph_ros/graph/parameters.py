@@ -33,7 +33,7 @@ from __future__ import annotations
 import difflib
 import importlib
 import re
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence, Set
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -253,6 +253,65 @@ def _collapse(names: Iterable[str]) -> str:
     return ", ".join(sorted(parts))
 
 
+def _reached(section: str, path: Path, possible: Sequence[NodeSpec]) -> list[NodeSpec]:
+    """The nodes of ``possible`` that params-file section ``section`` of ``path`` applies to.
+
+    Raises:
+        ConfigError: ``section`` is no valid node name, or reaches no node of ``possible``.
+    """
+    matched = [reaches(section, n.name) for n in possible]
+    names = [n.name for n in possible]
+    if None in matched:
+        raise ConfigError("", f"not a node name (rcl refuses it; allowed NODE, /NODE, /**, /*, "
+                          f"/**/NODE); closest node: {closest(section, names)}", f"{path}: {section}")
+    reached = [n for n, hit in zip(possible, matched, strict=True) if hit]
+    if not reached:
+        node = section.removeprefix("/")
+        raise ConfigError("", f"no node {node} in the graph; closest: {closest(node, names)}", path)
+    return reached
+
+
+def _unknown_key(key: str, reached: Sequence[NodeSpec], tables: Mapping[str, Mapping[str, Param]],
+                 possible: Sequence[NodeSpec]) -> str:
+    """Why file key ``key`` is refused: no node of ``reached`` (parameters ``tables``) has it."""
+    who = f"node {reached[0].name}{_owners(key, possible)}" if len(reached) == 1 else "any node of the graph"
+    names = {name for table in tables.values() for name in table}
+    return f"not a parameter of {who}; {_hint(key, names)}"
+
+
+def _check_key(key: str, value: Any, reached: Sequence[NodeSpec], possible: Sequence[NodeSpec],
+               source: str) -> None:
+    """Check one key of a section that reaches ``reached``: a parameter of one of them, valid for each."""
+    tables = {n.name: node_params(n, any_backend=True) for n in reached}
+    params = {table[key] for table in tables.values() if key in table}
+    if not params:
+        raise ConfigError(key, _unknown_key(key, reached, tables, possible), source)
+    for param in params:
+        check_value(param.hint, value, param.spec, key, source)
+    for node in reached:
+        _check_fixed(node, key, value, source)
+
+
+def _unused_note(source: str, keys: Iterable[str], reached: Sequence[NodeSpec],
+                 started: Set[str]) -> str | None:
+    """The note on what of a section (its ``keys``, reaching ``reached``) the ``started`` nodes do not use."""
+    used = [n for n in reached if n.name in started]
+    if not used:
+        return f"{source}: not used: {', '.join(n.name for n in reached)} not started by this graph"
+    unused = [k for k in keys if not any(k in node_params(n) for n in used)]
+    return f"{source}: not used by this graph's nodes: {_collapse(unused)}" if unused else None
+
+
+def _check_section(path: Path, section: str, values: Mapping[str, Any], possible: Sequence[NodeSpec],
+                   started: Set[str]) -> str | None:
+    """Check one section of params file ``path``; its note on what this graph does not use, if any."""
+    source = f"{path}: {section}"
+    reached = _reached(section, path, possible)
+    for key, value in values.items():
+        _check_key(key, value, reached, possible, source)
+    return _unused_note(source, values, reached, started)
+
+
 def check_files(files: Sequence[Path], running: Sequence[NodeSpec],
                 possible: Sequence[NodeSpec]) -> list[str]:
     """Check every key of every params file against the nodes its section reaches; see the module doc.
@@ -279,37 +338,34 @@ def check_files(files: Sequence[Path], running: Sequence[NodeSpec],
             raise ConfigError("", "no parameters at all: the nodes would run on their built-in defaults, "
                               "not a rig's", path)
         for section, values in sections.items():
-            source = f"{path}: {section}"
-            matched = [reaches(section, n.name) for n in possible]
-            if None in matched:
-                raise ConfigError("", f"not a node name (rcl refuses it; allowed NODE, /NODE, /**, /*, "
-                                  f"/**/NODE); closest node: {closest(section, [n.name for n in possible])}",
-                                  source)
-            reached = [n for n, hit in zip(possible, matched, strict=True) if hit]
-            if not reached:
-                raise ConfigError("", f"no node {section.removeprefix('/')} in the graph; closest: "
-                                  f"{closest(section.removeprefix('/'), [n.name for n in possible])}", path)
-            tables = {n.name: node_params(n, any_backend=True) for n in reached}
-            for key, value in values.items():
-                params = {t[key] for t in tables.values() if key in t}
-                if not params:
-                    who = f"node {reached[0].name}{_owners(key, possible)}" if len(reached) == 1 \
-                        else "any node of the graph"
-                    names = {name for t in tables.values() for name in t}
-                    raise ConfigError(key, f"not a parameter of {who}; {_hint(key, names)}", source)
-                for param in params:
-                    check_value(param.hint, value, param.spec, key, source)
-                for node in reached:
-                    _check_fixed(node, key, value, source)
-            used = [n for n in reached if n.name in started]
-            if not used:
-                names = ", ".join(n.name for n in reached)
-                notes.append(f"{source}: not used: {names} not started by this graph")
-                continue
-            unused = [k for k in values if not any(k in node_params(n) for n in used)]
-            if unused:
-                notes.append(f"{source}: not used by this graph's nodes: {_collapse(unused)}")
+            note = _check_section(path, section, values, possible, started)
+            if note is not None:
+                notes.append(note)
     return notes
+
+
+def _unknown_param(node: NodeSpec, name: str, running: Sequence[NodeSpec]) -> str:
+    """Why ``set`` name ``name`` is refused for ``node``: another backend's parameter, or none of its own."""
+    others = [b for b, groups in NODE_PARAMETERS[node.module].backends.items()
+              if any(name == p.name for g in groups.values() for p in g.params())]
+    if others:
+        return (f"is a parameter of {node.name} only with backend {', '.join(others)} (this graph: "
+                f"{node.params['backend']})")
+    return f"is not a parameter of {node.name}{_owners(name, running)}; {_hint(name, node_params(node))}"
+
+
+def _set_value(text: str, source: str) -> Any:
+    """The YAML value of a ``set`` item's ``text``.
+
+    Raises:
+        ConfigError: ``text`` is blank or not YAML.
+    """
+    if not text.strip():
+        raise ConfigError("", "empty value; allowed a YAML value, e.g. '' for an empty string", source)
+    try:
+        return parse_value(text)
+    except ConfigError as exc:
+        raise ConfigError("", exc.problem, source) from None
 
 
 def check_set(item: str, node: str, name: str, text: str, running: Sequence[NodeSpec],
@@ -332,18 +388,8 @@ def check_set(item: str, node: str, name: str, text: str, running: Sequence[Node
     spec = nodes[node]
     params = node_params(spec)
     if name not in params:
-        others = [b for b, groups in NODE_PARAMETERS[spec.module].backends.items()
-                  if any(name == p.name for g in groups.values() for p in g.params())]
-        why = f"is a parameter of {node} only with backend {', '.join(others)} (this graph: " \
-            f"{spec.params['backend']})" if others else \
-            f"is not a parameter of {node}{_owners(name, running)}; {_hint(name, params)}"
-        raise ConfigError("", f"{name} {why}", source)
-    if not text.strip():
-        raise ConfigError("", "empty value; allowed a YAML value, e.g. '' for an empty string", source)
-    try:
-        value = parse_value(text)
-    except ConfigError as exc:
-        raise ConfigError("", exc.problem, source) from None
+        raise ConfigError("", f"{name} {_unknown_param(spec, name, running)}", source)
+    value = _set_value(text, source)
     param = params[name]
     check_value(param.hint, value, param.spec, name, source)
     _check_fixed(spec, name, value, source)

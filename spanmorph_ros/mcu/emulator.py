@@ -710,34 +710,50 @@ class Emulator:
             with self._lock:
                 if not self._running:
                     return
-                now = time.monotonic()
-                io = self._master is not None and self._stall_until is None
-                deadline = min(self.board.next_deadline(), self._stall_until or float("inf"),
-                               self._replug_at or float("inf"))
-                fds = [self._wake_r] + ([self._master] if io else [])
-                writing = [self._master] if io and self.board.tx else []
-            readable, _, _ = select.select(fds, writing, [], max(0.0, min(deadline - now, 1.0)))
+                fds, writing, timeout = self._wait_for(time.monotonic())
+            readable, _, _ = select.select(fds, writing, [], timeout)
             with self._lock:
                 if not self._running:
                     return
-                now = time.monotonic()
-                if self._wake_r in readable:
-                    while _read(self._wake_r):
-                        pass
-                self._timers(now)
-                if self._master is not None and self._stall_until is None:
-                    self._check_baud()
-                    # Read whether or not select saw the pty readable: this thread may have been
-                    # held up (the scheduler, the GIL) between select and ``now``, and the host's
-                    # frames of that time are waiting; a UART would have received them, so they feed
-                    # the watchdog before service() judges it at ``now``.
-                    data = _read(self._master)
-                    if data:
-                        self.board.receive(self.line.wire(data), now)
-                    self.board.service(now)
-                    self._write()
-                else:
-                    self.board.service(now)
+                self._step(time.monotonic(), readable)
+
+    def _pty(self) -> tuple[int, int] | None:
+        """The pty's (master, slave) descriptors while the board is on the line (plugged, not stalled)."""
+        if self._master is None or self._slave is None or self._stall_until is not None:
+            return None
+        return self._master, self._slave
+
+    def _wait_for(self, now: float) -> tuple[list[int], list[int], float]:
+        """What the thread waits on from ``now`` [s, monotonic]: the descriptors to read, those to
+        write (queued frames), and the longest wait [s] (to the next deadline, at most 1 s)."""
+        pty = self._pty()
+        deadline = min(self.board.next_deadline(), self._stall_until or float("inf"),
+                       self._replug_at or float("inf"))
+        fds = [self._wake_r] + ([pty[0]] if pty else [])
+        writing = [pty[0]] if pty and self.board.tx else []
+        return fds, writing, max(0.0, min(deadline - now, 1.0))
+
+    def _step(self, now: float, readable: list[int]) -> None:
+        """After the wait, at ``now`` [s, monotonic]: the timers, then the board on the line."""
+        if self._wake_r in readable:
+            while _read(self._wake_r):
+                pass
+        self._timers(now)
+        pty = self._pty()
+        if pty is None:
+            self.board.service(now)
+            return
+        master, slave = pty
+        self._check_baud(slave)
+        # Read whether or not select saw the pty readable: this thread may have been held up (the
+        # scheduler, the GIL) between select and ``now``, and the host's frames of that time are
+        # waiting; a UART would have received them, so they feed the watchdog before service()
+        # judges it at ``now``.
+        data = _read(master)
+        if data:
+            self.board.receive(self.line.wire(data), now)
+        self.board.service(now)
+        self._write()
 
     def _timers(self, now: float) -> None:
         if self._unplug_for is not None:
@@ -754,9 +770,9 @@ class Emulator:
             self._replug_at = None
             self._plug(now)
 
-    def _check_baud(self) -> None:
+    def _check_baud(self, slave: int) -> None:
         """Read the rate the host set on the pty (before each transfer): another rate garbles the line."""
-        baud = tty_baud(self._slave)  # type: ignore[arg-type]
+        baud = tty_baud(slave)
         if baud != self._host_baud:
             self._host_baud = baud
             self._emit("baud", {"host": baud, "board": self.board.params.baudrate})

@@ -82,13 +82,13 @@ class InverseKinematics(Node):
         try:
             solution = inverse(msg.x3, msg.y3, msg.theta3, geometry)
         except UnreachableError as exc:
-            held = policy == "hold" and self._last_good is not None
-            action = "holding the last good joint target" if held else "nothing published"
+            held = self._last_good if policy == "hold" else None
+            action = "holding the last good joint target" if held is not None else "nothing published"
             self.get_logger().error(f"{exc}; {action}", throttle_duration_sec=1.0)
             self._health.set("ik", ERROR, f"unreachable: {exc}", values)
-            if held:
-                self._last_good.header.stamp = msg.header.stamp
-                self._joints_pub.publish(self._last_good)
+            if held is not None:
+                held.header.stamp = msg.header.stamp
+                self._joints_pub.publish(held)
             return
         out = JointState(name=list(ALL_JOINTS), position=list(solution.angles))
         out.header.stamp = msg.header.stamp

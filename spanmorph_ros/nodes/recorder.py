@@ -120,7 +120,10 @@ class Recorder(Node):
         offered = tuple(from_rclpy(p.qos_profile) for p in publishers)
         topic_id = self.writer.add_topic(Topic(name, schema, offered))
         qos = to_rclpy(subscription_qos(offered, self.options.qos_depth))
-        sub = self.create_subscription(cls, name, self._callback(name), qos, raw=True)
+        # rclpy calls a two-argument callback with (message, message info) too, but annotates only
+        # Callable[[MsgType], None]: no type of this callback satisfies it.
+        sub = self.create_subscription(cls, name, self._callback(name), qos,  # type: ignore[arg-type]
+                                       raw=True)
         self._subs[name] = (topic_id, sub)
         self.get_logger().info(f"recording {name} [{msgtype}]")
 

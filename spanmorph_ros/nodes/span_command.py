@@ -52,7 +52,7 @@ class SpanCommandParams:
     """Node-level parameters of span_command (no prefix)."""
 
     publish_rate: float = param(50.0, "rate of /span/command on the node clock (not used with lockstep: "
-                                "one command per /clock message)", unit="Hz", lo=1.0, hi=1000.0)
+                                "one command per plant sample, /rig/raw)", unit="Hz", lo=1.0, hi=1000.0)
 
 
 def config_dir() -> Path:

@@ -50,6 +50,7 @@ clock, and per valve its state, held command and refused commands.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import math
 import sys
@@ -175,7 +176,7 @@ class ValveDriver(Node):
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK, PUBLISH_DEPTH) if publish_clock else None
         for joint in self.backend.joints:
             self.create_subscription(ValveCommand, VALVE_COMMAND.format(joint=joint),
-                                     lambda msg, j=joint: self._on_command(j, msg), 10)
+                                     functools.partial(self._on_command, joint), 10)
         self._samples = 0
         self._window = (self._steady.now().nanoseconds, 0, 0)  # (steady ns, samples, sim ns) at its start
         if self._sim is not None:  # it notifies from tick(), in this thread: its samples go out from _advance
@@ -346,6 +347,7 @@ class ValveDriver(Node):
         period = round(self._clock_params.lockstep_clock_period * 1e9)
         if not self._lockstep or period == 0 or self._steps == 1 or self._ended():
             return True
+        assert self._sim is not None  # lockstep needs publish_clock, which needs the sim backend
         return self._sim_ns // period != (self._sim_ns - self._sim.period_ns) // period  # crossed a multiple
 
     def _lockstep_step(self) -> None:
@@ -491,9 +493,10 @@ class ValveDriver(Node):
                              f"(timeout {self._watchdog.timeout:g} s)")
             else:
                 parts.append(f"{joint}: {held:.3f} V")
-            if self._refusal[joint] is not None:
+            refusal = self._refusal[joint]
+            if refusal is not None:
                 level = max(level, WARN)
-                parts.append(self._refusal[joint])
+                parts.append(refusal)
             values.update({f"{joint}.state": VALVE_STATES[state], f"{joint}.command_v": f"{held:.4f}",
                            f"{joint}.rejected": self._rejected[joint],
                            f"{joint}.command_age_s": "-" if age is None else f"{age:.3f}"})

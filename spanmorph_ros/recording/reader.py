@@ -9,6 +9,7 @@ read. rosbags' failures (and any decoding error on a damaged file) become one-li
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import os
 import struct
 from collections.abc import Callable, Collection, Iterator
@@ -19,7 +20,7 @@ from typing import Any, TypeVar
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from rosbags.interfaces import Qos
+from rosbags.interfaces import ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
@@ -94,6 +95,7 @@ class Bag:
         conns = self._reader.connections
         self.topics: dict[str, TopicInfo] = {}
         for c in conns:
+            assert isinstance(c.ext, ConnectionExtRosbag2)  # rosbags' rosbag2 Reader makes no other
             known = self.topics.get(c.topic)
             count = c.msgcount + (known.count if known else 0)
             self.topics[c.topic] = TopicInfo(c.topic, c.msgtype, count, tuple(c.ext.offered_qos_profiles))
@@ -163,7 +165,7 @@ class Bag:
         """Yield ``(topic, log_time, message)`` with messages decoded by rosbags."""
         for topic, stamp, data in self.messages(topics):
             msgtype = self.topics[topic].msgtype
-            yield topic, stamp, _guard(self.path, lambda d=data, t=msgtype: self.types.deserialize(d, t))
+            yield topic, stamp, _guard(self.path, functools.partial(self.types.deserialize, data, msgtype))
 
 
 RATE_MIN_MESSAGES = 10

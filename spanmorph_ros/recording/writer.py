@@ -298,8 +298,11 @@ class BagWriter:
         stats = FileStats(name)
         self.files.append(stats)
         self._counts_before = list(self.counts)
-        self._file = _OpenFile(stats, stream, Writer(stream, chunk_size=self._chunk_size,
-                                                     compression=self._compression))
+        # mcap's Writer annotates a full IO but calls only write, tell and flush, which _File has;
+        # _File derives from no io class on purpose (a RawIOBase would get a BufferedWriter).
+        mcap = Writer(stream, chunk_size=self._chunk_size,  # type: ignore[arg-type]
+                      compression=self._compression)
+        self._file = _OpenFile(stats, stream, mcap)
         self._file.mcap.start(profile="ros2", library=LIBRARY)
         self._add_mcap_metadata()
         for topic in self.topics:

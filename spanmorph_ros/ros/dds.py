@@ -37,6 +37,8 @@ from spanmorph_ros.recording.distro import ros_distro
 
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DEFAULT_DISCOVERY = "LOCALHOST"
+DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
+"""The values rmw accepts for :data:`DISCOVERY_ENV`."""
 PROFILES_ENVS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 """Where Fast DDS 2.x and 3.x look for the default XML profile file."""
 FASTDDS2_DISTROS = ("jazzy",)

@@ -116,7 +116,8 @@ class RadauReference:
                 ) -> list[float]:
         """See :class:`Stepper`."""
         def fun(_t: float, x: np.ndarray) -> list[float]:
-            return list(rhs(*x.tolist(), u_dac)[:5])
+            q, qd, pa, pb, uv = x.tolist()
+            return list(rhs(q, qd, pa, pb, uv, u_dac)[:5])
 
         sol = self._solve_ivp(fun, (0.0, dt), y, method="Radau", rtol=self.rtol, atol=self.atol)
         if not sol.success:

@@ -297,23 +297,7 @@ class Rig:
         raises :class:`InvalidCommand` (offline inputs are programming errors).
         """
         _check_dt(dt)
-        if callable(commands):
-            if duration is None:
-                raise ValueError("duration is required when commands is a function of time")
-            n = round(duration / dt)
-            if n < 1 or abs(n * dt - duration) > 1e-9 * max(1.0, duration):
-                raise ValueError(f"duration {duration!r} s is not a positive multiple of dt {dt!r} s")
-            t0 = self.t
-            source: Callable[[int], Sequence[float]] = lambda k: commands(t0 + k * dt)
-        else:
-            rows = np.asarray(commands, dtype=float)
-            if rows.ndim == 1 and len(self.joint_names) == 1:
-                rows = rows[:, None]
-            if rows.ndim != 2 or rows.shape[1] != len(self.joint_names):
-                raise ValueError(f"commands must have shape (n, {len(self.joint_names)}), got {rows.shape}")
-            n = rows.shape[0]
-            table = rows.tolist()
-            source = table.__getitem__
+        n, source = self._command_source(commands, dt, duration)
         nj = len(self.joint_names)
         out_t, theta, qdot, cmd, spool, pres, pot, pcounts = ([] for _ in range(8))
         for k in range(n):
@@ -336,6 +320,29 @@ class Rig:
             command_v=np.array(cmd).reshape(shape_j), spool_v=np.array(spool).reshape(shape_j),
             pressure=np.array(pres).reshape(shape_m), pot_counts=np.array(pot, dtype=int).reshape(shape_j),
             pressure_counts=np.array(pcounts, dtype=int).reshape(shape_m))
+
+    def _command_source(self, commands: Commands, dt: float, duration: float | None
+                        ) -> tuple[int, Callable[[int], Sequence[float]]]:
+        """The number of control periods of :meth:`run` and period k -> one command per joint [V].
+
+        Raises:
+            ValueError: ``duration`` [s] is missing or not a positive multiple of ``dt`` [s] (for a
+                function of time), or the array is not (n, joints).
+        """
+        if callable(commands):
+            if duration is None:
+                raise ValueError("duration is required when commands is a function of time")
+            n = round(duration / dt)
+            if n < 1 or abs(n * dt - duration) > 1e-9 * max(1.0, duration):
+                raise ValueError(f"duration {duration!r} s is not a positive multiple of dt {dt!r} s")
+            t0 = self.t
+            return n, lambda k: commands(t0 + k * dt)
+        rows = np.asarray(commands, dtype=float)
+        if rows.ndim == 1 and len(self.joint_names) == 1:
+            rows = rows[:, None]
+        if rows.ndim != 2 or rows.shape[1] != len(self.joint_names):
+            raise ValueError(f"commands must have shape (n, {len(self.joint_names)}), got {rows.shape}")
+        return rows.shape[0], rows.tolist().__getitem__
 
     @property
     def state(self) -> RigState:
