@@ -158,7 +158,7 @@ def release_when_recorded(sup: Supervisor, reported: set[str]) -> bool:
     from rcl_interfaces.srv import SetParameters
 
     with _observer("spanmorph_bringup_release") as observer:
-        client = observer.create_client(SetParameters, "/valve_driver/set_parameters")
+        client: Client = observer.create_client(SetParameters, "/valve_driver/set_parameters")
         t0 = time.monotonic()
         if not _wait_recorded(observer, sup, reported, t0):
             return False

@@ -47,14 +47,13 @@ from typing import Any
 
 import rclpy
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import PidState, ValveCommand
 
-from spanmorph_ros.core.config import ConfigError, param
+from spanmorph_ros.core.config import param
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.core.kinematics import ANGLE_TOL, KinematicsParams
@@ -62,7 +61,7 @@ from spanmorph_ros.core.lockstep import TargetPairing
 from spanmorph_ros.core.pid import Pid, PidParams
 from spanmorph_ros.ros.convert import JointLookupError, MalformedJointState, joint_position, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
-from spanmorph_ros.ros.params import bind, declare_lockstep
+from spanmorph_ros.ros.params import bind, declare_choice, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import (
     ACTIVE_JOINTS,
@@ -93,7 +92,7 @@ class JointPid(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("joint_pid", **kwargs)
-        self.joint = self._declare_joint()
+        self.joint = declare_choice(self, "joint", "", ACTIVE_JOINTS, "the joint this controller drives")
         self._pid = Pid(bind(self, PidParams, "pid.", self._retune).value)
         self._dac = Dac(bind(self, DacParams, "dac.", self._set_dac).value)
         self._watchdog = bind(self, WatchdogParams, "watchdog_", self._set_watchdog).value
@@ -120,16 +119,6 @@ class JointPid(Node):
         self.create_subscription(JointState, JOINTS_STATE, self._on_state, 10)
         self._timer = None if self._lockstep else self._watchdog_timer(self._watchdog.rate)
 
-    def _declare_joint(self) -> str:
-        choices = ", ".join(ACTIVE_JOINTS)
-        desc = ParameterDescriptor(description="the joint this controller drives", read_only=True,
-                                   additional_constraints=f"one of: {choices}")
-        joint = self.declare_parameter("joint", "", desc).value
-        if joint not in ACTIVE_JOINTS:
-            raise ConfigError("joint", f"{joint!r} is not allowed; allowed one of {choices}",
-                              f"parameters of node {self.get_name()}")
-        return joint
-
     # --- parameter changes ----------------------------------------------------------------------
 
     def _retune(self, params: PidParams) -> None:
@@ -139,7 +128,7 @@ class JointPid(Node):
         self._dac = Dac(params)
 
     def _watchdog_timer(self, rate: float) -> Any:
-        return self.create_timer(1.0 / rate, self._watchdog_trips, clock=self._steady)
+        return self.create_timer(1.0 / rate, self._check_inputs, clock=self._steady)
 
     def _set_watchdog(self, params: WatchdogParams) -> None:
         if params.rate != self._watchdog.rate and self._timer is not None:
@@ -250,6 +239,10 @@ class JointPid(Node):
             self._report(*self._status)
 
     # --- watchdog -------------------------------------------------------------------------------
+
+    def _check_inputs(self) -> None:
+        """The watchdog timer's check (free-running mode): :meth:`_watchdog_trips` on the node clock."""
+        self._watchdog_trips()
 
     def _watchdog_trips(self, feedback_stamp: Time | None = None) -> bool:
         """Centre the valve and report if an input is missing or stale; True if so.

@@ -57,7 +57,7 @@ import sys
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -73,7 +73,7 @@ from spanmorph_ros.core.lockstep import StepGate
 from spanmorph_ros.core.plant.valve import InvalidCommand
 from spanmorph_ros.ros.convert import ns_stamp, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
-from spanmorph_ros.ros.params import bind
+from spanmorph_ros.ros.params import bind, declare_choice
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, RIG_PRESSURE, RIG_RAW, VALVE_COMMAND
 
@@ -140,7 +140,8 @@ class ValveDriver(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("valve_driver", **kwargs)
         self._read_only = {"sample_rate", "sim.publish_clock", "sim.lockstep"}  # and the backend's (_declare)
-        backend_name = self._declare_backend()
+        backend_name = declare_choice(self, "backend", "sim", tuple(BACKENDS), "the rig behind the driver: "
+                                      "sim (simulated plant) or serial (the board)")
         self._params = bind(self, DriverParams, "", self._set_driver).value
         self._clock_params = bind(self, ClockParams, "sim.", self._set_clock).value
         self._pressure = PressureSensor("pressure", bind(self, PressureParams, "calibration.pressure.",
@@ -192,16 +193,6 @@ class ValveDriver(Node):
         self._report_backend()
 
     # --- parameters -----------------------------------------------------------------------------
-
-    def _declare_backend(self) -> str:
-        choices = ", ".join(BACKENDS)
-        desc = ParameterDescriptor(description="the rig behind the driver: sim (simulated plant) or serial "
-                                   "(the board)", read_only=True, additional_constraints=f"one of: {choices}")
-        name = self.declare_parameter("backend", "sim", desc).value
-        if name not in BACKENDS:
-            raise ConfigError("backend", f"{name!r} is not allowed; allowed one of {choices}",
-                              f"parameters of node {self.get_name()}")
-        return name
 
     def _load(self, name: str) -> Any:
         """The module of backend ``name`` (imported on demand: each pulls in its own dependencies)."""

@@ -23,7 +23,7 @@ from __future__ import annotations
 import typing
 import weakref
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Generic, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -169,3 +169,19 @@ def declare_lockstep(node: Node) -> bool:
     """Declare the read-only ``lockstep`` flag (see :mod:`spanmorph_ros.core.lockstep`); its value."""
     desc = ParameterDescriptor(name="lockstep", description=LOCKSTEP_DOC, read_only=True)
     return bool(node.declare_parameter("lockstep", False, desc).value)
+
+
+def declare_choice(node: Node, name: str, default: str, choices: Sequence[str], description: str) -> str:
+    """Declare the read-only string parameter ``name``, one of ``choices``; its value.
+
+    Raises:
+        ConfigError: the value is not one of ``choices`` (the message names the node).
+    """
+    allowed = ", ".join(choices)
+    desc = ParameterDescriptor(description=description, read_only=True,
+                               additional_constraints=f"one of: {allowed}")
+    value = str(node.declare_parameter(name, default, desc).value)
+    if value not in choices:
+        raise ConfigError(name, f"{value!r} is not allowed; allowed one of {allowed}",
+                          f"parameters of node {node.get_name()}")
+    return value
