@@ -45,8 +45,14 @@ STOP_TIMEOUT = 5.0
 """Seconds from SIGINT until the nodes still running are SIGKILLed [s]."""
 MATCH_GRACE = 0.5
 """Lockstep with --record: wall seconds between the recorder's last subscription and the release [s]."""
-END_GRACE = 1.0
-"""Lockstep: wall seconds between /clock reaching the end and the stop, for the last messages [s]."""
+END_GRACE = 4.0
+"""Lockstep: wall seconds between /clock reaching the end and the stop, for the last messages [s].
+
+Longer than Fast DDS' 3 s heartbeat period. The likely cause this covers (not proven): a sample
+that a busy reader's shared-memory port dropped (the recorder's) is resent only once the writer's
+next heartbeat is answered, so every writer must outlive one heartbeat after the end. With 1 s, one run of
+test_determinism lost the last 0.76 s of every topic of its bag (all topics cut at the same
+sample, 1.1 s before the stop)."""
 MIN_DURATION = 0.1
 """Shortest ``--duration`` [s] (0, negative and non-finite durations are refused)."""
 STARTING_EXIT = "failed: /{name} exited with code {code}"

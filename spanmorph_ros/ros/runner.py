@@ -29,8 +29,8 @@ condition (valve_driver with the serial backend) or asks for the SingleThreadedE
 recorder: raw subscriptions whose callbacks take the message info); Jazzy's EventsExecutor supports
 neither. Its per-callback cost is what bounds the lockstep graph's speed: with the
 SingleThreadedExecutor, which rebuilds its wait set in Python at every wake, the lockstep closed loop
-ran at 1.55x real time on 2 cores, with the EventsExecutor at 3x to 5.6x (``bench/lockstep.py``; README,
-Lockstep).
+ran at 1.55x real time on 2 cores, with the EventsExecutor at 2x to 5.6x, as the host allows
+(``bench/lockstep.py``; README, Lockstep).
 
 ``kill -USR1 PID`` prints the stacks at any time; a fatal signal (SIGSEGV, SIGABRT) prints them before
 the process dies.
