@@ -8,8 +8,11 @@ Tolerances (justified by the rig, not tuned to pass):
 - SPAN_TOL = 1.0 % of span. One potentiometer count is 3.1 mrad (0.18 deg); through the FK that is
   about 0.3 % of span, and the PID limit-cycles by a DAC step (15.7 mV) around the target, which
   moves the measured span by another ~0.3 %. 1 % is about 1.5 x those two together.
-- SETTLE = 8 s of sim time. The span command is rate-limited to 20 %/s (1 s for a 20 % step); the
-  joints then settle within ~2 s on the sim (measured: ~1.5 s); the rest is margin.
+- SETTLE = 8 s of sim time, from the span command tick at which the setpoint lands. The span
+  command is rate-limited to 20 %/s (1 s for a 20 % step); the joints then settle within ~2 s on
+  the sim (measured: 2.07 s for 40 -> 60 %). The first step also waits for the rig's start-up from
+  rest: measured 5.3-6.6 s to settle at 40 % when the setpoint lands in the first 0.3 s of sim time.
+  The test takes 1 s more than SETTLE: the settled window is 1 s long.
 - 200 ms for the watchdog is the issue's figure (watchdog timeout 100 ms + a 50 Hz check + latency).
 """
 
@@ -26,7 +29,7 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from spanmorph_msgs.msg import PidState, ValveCommand, WingTarget
+from spanmorph_msgs.msg import PidState, SpanCommand, ValveCommand, WingTarget
 from std_msgs.msg import Float64
 
 from spanmorph_ros.graph import Supervisor, build_graph, default_config, rig_graph
@@ -53,6 +56,7 @@ class Listener:
     def __init__(self) -> None:
         self.node = Node("closed_loop_test")
         self.span: deque[tuple[float, float, float]] = deque(maxlen=2000)  # (rx, stamp [s], span %)
+        self.commands: deque[tuple[float, float]] = deque(maxlen=2000)  # /span/command (stamp [s], span %)
         self.valves: dict[str, deque[tuple[float, float, float]]] = {j: deque(maxlen=2000)
                                                                       for j in ("shoulder", "elbow")}
         self.state_t = 0.0  # receive time of the latest /joints/state
@@ -62,6 +66,8 @@ class Listener:
         n = self.node
         n.create_subscription(WingTarget, "/wing/measured", lambda m: self.span.append(
             (time.monotonic(), _seconds(m.header.stamp), m.span_pct)), 50)
+        n.create_subscription(SpanCommand, "/span/command", lambda m: self.commands.append(
+            (_seconds(m.header.stamp), m.span_pct)), 50)
         n.create_subscription(JointState, "/joints/state", self._state, 50)
         for j in self.valves:
             n.create_subscription(ValveCommand, f"/valve/{j}/command", lambda m, j=j: self.valves[j].append(
@@ -141,8 +147,13 @@ def lockstep_graph(tmp_path_factory):
 def test_measured_span_settles_at_40_then_60_in_sim_time(lockstep_graph):
     _sup, _children, g = lockstep_graph
     for target in (40.0, 60.0):
-        t0 = g.span[-1][1]  # sim time [s] when the setpoint goes out (the latest measured stamp)
+        # The sim does not wait for this node, so the setpoint lands at a sim time of its own: the
+        # settling time starts at the last span command tick that still held the previous value.
+        assert g.spin_until(lambda: len(g.commands) > 0, WALL_TIMEOUT)
+        held = g.commands[-1][1]
         g.command_span(target)
+        assert g.spin_until(lambda held=held: g.commands[-1][1] != held, WALL_TIMEOUT)
+        t0 = max(stamp for stamp, value in g.commands if value == held)
         assert g.spin_until(lambda target=target, t0=t0: g.settled(target, t0, sim=True), WALL_TIMEOUT), (
             f"span did not settle at {target} %: last {[round(p[2], 2) for p in list(g.span)[-10:]]}")
         assert g.span[-1][1] - t0 <= SETTLE + 1.0
