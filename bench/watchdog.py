@@ -47,11 +47,12 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import ValveCommand
 
+from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.graph import Supervisor, default_config, rig_graph
 from spanmorph_ros.graph.supervisor import Child
 from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.convert import stamp_ns
-from spanmorph_ros.ros.topics import ACTIVE_JOINTS, DIAGNOSTICS, JOINTS_STATE, VALVE_COMMAND
+from spanmorph_ros.ros.topics import DIAGNOSTICS, JOINTS_STATE, VALVE_COMMAND
 
 BOUND = 0.2
 """Kill-to-centre bound of issue 12 [s]."""

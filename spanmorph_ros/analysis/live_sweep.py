@@ -44,8 +44,9 @@ from spanmorph_ros.analysis.sweep import SweepError, SweepOptions, plan
 from spanmorph_ros.backends.base import CENTRE_V
 from spanmorph_ros.core.config import build, param, read_ros_params
 from spanmorph_ros.core.dac import Dac, DacParams
+from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.graph import GraphError, NodeSpec, Supervisor, build_graph, rig_graph
-from spanmorph_ros.ros.topics import ACTIVE_JOINTS, JOINTS_STATE, VALVE_COMMAND
+from spanmorph_ros.ros.topics import JOINTS_STATE, VALVE_COMMAND
 
 LIVE_NODES = ("valve_driver", "potentiometer_publisher")
 """The rig nodes an open-loop sweep needs (modules of :func:`~spanmorph_ros.graph.rig_graph`)."""

@@ -62,7 +62,7 @@ from spanmorph_ros.backends.base import (
 )
 from spanmorph_ros.core.config import ConfigError, build, param
 from spanmorph_ros.core.dac import Dac, DacParams
-from spanmorph_ros.core.plant.rig import JOINTS, MUSCLES
+from spanmorph_ros.core.joints import ACTIVE_JOINTS, muscle_names
 from spanmorph_ros.core.protocol import (
     DELIMITER,
     PROTOCOL_VERSION,
@@ -182,7 +182,7 @@ class SerialBackend(Backend):
     """
 
     def __init__(self, params: SerialParams, dac: DacParams, sample_rate: int) -> None:
-        super().__init__(JOINTS, [f"{j}_{m}" for j in JOINTS for m in MUSCLES], [CENTRE_V] * len(JOINTS))
+        super().__init__(ACTIVE_JOINTS, muscle_names(), [CENTRE_V] * len(ACTIVE_JOINTS))
         self.params = params
         self._dac = Dac(dac)
         self._configure = Configure(sample_rate, round(params.watchdog_timeout * 1000))

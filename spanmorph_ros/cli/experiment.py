@@ -13,7 +13,8 @@ import math
 from spanmorph_ros.analysis.experiments import BAR, Progress, SineSpec, plot_runs, run_many, write_csv
 from spanmorph_ros.cli import UsageError, number, params_file, pathname
 from spanmorph_ros.core.config import ConfigError
-from spanmorph_ros.core.plant.rig import JOINTS, load_plant_params
+from spanmorph_ros.core.joints import ACTIVE_JOINTS
+from spanmorph_ros.core.plant.rig import load_plant_params
 from spanmorph_ros.graph import default_config
 
 MAX_SAMPLES = 1_000_000
@@ -33,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         ("sine-voltage", 5.0, 2.0, "one joint, any sine voltage, one or more supply pressures"),
     ):
         k = kinds.add_parser(name, help=help_text)
-        k.add_argument("--joint", choices=JOINTS, default="shoulder")
+        k.add_argument("--joint", choices=ACTIVE_JOINTS, default="shoulder")
         k.add_argument("--pressures", "--supply", dest="pressures", default="1,2,3,4,5,6" if
                        name == "single-joint" else "3", help="supply pressures [bar gauge], comma-separated")
         k.add_argument("--omega", type=number(1e-3, 100.0, "rad/s"), default=0.1,

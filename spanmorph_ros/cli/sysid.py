@@ -134,11 +134,11 @@ def _options(args: argparse.Namespace) -> SweepOptions:
 
 def _joints(text: str) -> list[str]:
     """The distinct joint names of ``--joint``."""
-    from spanmorph_ros.core.plant.rig import JOINTS
+    from spanmorph_ros.core.joints import ACTIVE_JOINTS
 
     joints = [j.strip() for j in text.split(",") if j.strip()]
-    if not joints or any(j not in JOINTS for j in joints) or len(set(joints)) != len(joints):
-        raise UsageError(f"--joint {text!r}: expected distinct names from {', '.join(JOINTS)}")
+    if not joints or any(j not in ACTIVE_JOINTS for j in joints) or len(set(joints)) != len(joints):
+        raise UsageError(f"--joint {text!r}: expected distinct names from {', '.join(ACTIVE_JOINTS)}")
     return joints
 
 

@@ -48,8 +48,8 @@ from spanmorph_ros.core.config import (
     parse_value,
     read_params_file,
 )
+from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.core.lockstep import LOCKSTEP_DOC
-from spanmorph_ros.ros.topics import ACTIVE_JOINTS
 
 if TYPE_CHECKING:
     from rclpy.node import Node

@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import WingTarget
 
 from spanmorph_ros.core.config import param
+from spanmorph_ros.core.joints import ALL_JOINTS, with_wrist
 from spanmorph_ros.core.kinematics import KinematicsParams, UnreachableError, forward, inverse
 from spanmorph_ros.core.mapping import MappingParams, span_from_x3
 from spanmorph_ros.ros.convert import MalformedJointState, check_joint_state
@@ -41,7 +42,6 @@ from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import (
-    ALL_JOINTS,
     JOINTS_STATE,
     JOINTS_TARGET,
     PUBLISH_DEPTH,
@@ -116,8 +116,8 @@ class InverseKinematics(Node):
             self._health.set("fk", WARN, f"/joints/state refused: {exc}", {"names": list(msg.name)})
             return
         angles = dict(zip(msg.name, msg.position, strict=True))
-        if "wrist" not in angles and geometry.ik_mode != "general_3r" and "elbow" in angles:
-            angles["wrist"] = angles["elbow"]  # the linked wrist follows the elbow
+        if geometry.ik_mode != "general_3r":
+            angles = with_wrist(angles)  # the linked wrist follows the elbow
         missing = [j for j in ALL_JOINTS if j not in angles]
         if missing:
             self._health.set("fk", WARN, f"/joints/state lacks {', '.join(missing)}",

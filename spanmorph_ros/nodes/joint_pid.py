@@ -56,6 +56,7 @@ from spanmorph_msgs.msg import PidState, ValveCommand
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.freshness import Freshness, State
+from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.core.kinematics import ANGLE_TOL, KinematicsParams
 from spanmorph_ros.core.lockstep import TargetPairing
 from spanmorph_ros.core.pid import Pid, PidParams
@@ -64,7 +65,6 @@ from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_choice, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import (
-    ACTIVE_JOINTS,
     JOINTS_STATE,
     JOINTS_TARGET,
     PID_STATE,

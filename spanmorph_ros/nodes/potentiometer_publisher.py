@@ -39,16 +39,15 @@ from spanmorph_ros.core.calibration import (
 )
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.freshness import Freshness, State
+from spanmorph_ros.core.joints import ACTIVE_JOINTS, WRIST, WRIST_FOLLOWS
 from spanmorph_ros.ros.convert import joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
-from spanmorph_ros.ros.topics import ACTIVE_JOINTS, ALL_JOINTS, JOINTS_STATE, PUBLISH_DEPTH, RIG_RAW
+from spanmorph_ros.ros.topics import JOINTS_STATE, PUBLISH_DEPTH, RIG_RAW
 
 STATUS = "potentiometers"
 """Name of this node's diagnostic status (shown as ``<node name>: potentiometers``)."""
-WRIST, WRIST_FOLLOWS = ALL_JOINTS[2], ACTIVE_JOINTS[1]
-"""The passive wrist is linked to the elbow: theta2 = theta1."""
 
 
 @dataclass(frozen=True)

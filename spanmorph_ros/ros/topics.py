@@ -17,9 +17,6 @@ RIG_PRESSURE = "/rig/pressure/{muscle}"  # sensor_msgs/FluidPressure [Pa, absolu
 DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray
 CLOCK = "/clock"  # rosgraph_msgs/Clock, from valve_driver when it runs the sim clock
 
-ACTIVE_JOINTS = ("shoulder", "elbow")
-ALL_JOINTS = ("shoulder", "elbow", "wrist")
-
 PUBLISH_DEPTH = 1000
 """History depth of every publisher [messages]. With reliable QoS a writer keeps this many samples
 for a reader that falls behind (a recorder competing for CPU), i.e. 10 s at the default 100 Hz and

@@ -11,10 +11,9 @@ from hypothesis import strategies as st
 
 from spanmorph_ros.core.calibration import Potentiometer, PressureSensor
 from spanmorph_ros.core.config import ConfigError
+from spanmorph_ros.core.joints import ACTIVE_JOINTS, WRIST
 from spanmorph_ros.core.plant.integrate import SolverParams
 from spanmorph_ros.core.plant.rig import (
-    JOINTS,
-    WRIST,
     PlantParams,
     PressureLimitError,
     Rig,
@@ -36,7 +35,7 @@ def test_step_returns_a_raw_sample_in_counts():
     rig = Rig.from_params(PlantParams(), seed=1)
     sample = rig.step(6.0, 4.0, dt=0.01)
     assert sample.t == pytest.approx(0.01)
-    assert sample.joints == JOINTS == ("shoulder", "elbow")
+    assert sample.joints == ACTIVE_JOINTS == ("shoulder", "elbow")
     assert sample.muscles == ("shoulder_A", "shoulder_B", "elbow_A", "elbow_B")
     assert len(sample.pot_counts) == 2 and len(sample.pressure_counts) == 4
     assert all(isinstance(c, int) and 0 <= c <= 1023 for c in sample.pot_counts + sample.pressure_counts)
@@ -87,7 +86,7 @@ def test_step_and_run_agree_and_runs_are_deterministic():
     assert traj.t == pytest.approx([s.t for s in samples])
     assert traj.pot_counts.tolist() == [list(s.pot_counts) for s in samples]
     assert traj.pressure_counts.tolist() == [list(s.pressure_counts) for s in samples]
-    assert traj.theta[-1] == pytest.approx([stepped.state.joint(j).theta for j in JOINTS], abs=0)
+    assert traj.theta[-1] == pytest.approx([stepped.state.joint(j).theta for j in ACTIVE_JOINTS], abs=0)
     other = Rig(PlantParams(), seed=4).run(commands, 0.01)
     assert other.theta == pytest.approx(traj.theta, abs=0)  # noise never touches the physics
     assert other.pot_counts.tolist() != traj.pot_counts.tolist()
@@ -106,8 +105,8 @@ def test_sensor_counts_decode_to_the_true_values():
     rig = quiet_rig(params)
     rig.run(lambda t: (6.2, 3.9), 0.01, 1.0)
     sample = rig.read()
-    pots = [Potentiometer(j, getattr(params.sensors.pot, j), params.sensors.pot) for j in JOINTS]
-    for pot, counts, joint in zip(pots, sample.pot_counts, JOINTS, strict=True):
+    pots = [Potentiometer(j, getattr(params.sensors.pot, j), params.sensors.pot) for j in ACTIVE_JOINTS]
+    for pot, counts, joint in zip(pots, sample.pot_counts, ACTIVE_JOINTS, strict=True):
         assert pot.angle(counts) == pytest.approx(rig.true_angles()[joint], abs=0.51 / 325.6)
     sensor = PressureSensor("p", params.sensors.pressure)
     truth = [p for j in rig.state.joints for p in (j.p_a, j.p_b)]
@@ -127,7 +126,7 @@ def test_pressure_never_exceeds_supply_nor_the_muscle_limit(name):
     params = load_plant_params(CONFIG / name)
     traj = Rig(params).run(lambda t: (5 + 2 * math.sin(2.0 * t), 5 + 2 * math.sin(3.1 * t + 1)), 0.01, 12.0)
     assert traj.pressure.max() <= params.supply_pressure
-    limits = [params.pam.get(getattr(params, j).pam_type).p_max for j in JOINTS for _ in "AB"]
+    limits = [params.pam.get(getattr(params, j).pam_type).p_max for j in ACTIVE_JOINTS for _ in "AB"]
     assert np.all(traj.pressure.max(axis=0) <= limits)
     assert traj.pressure.min() > -0.2e5  # no deep vacuum either
     assert np.ptp(np.degrees(traj.theta), axis=0).min() > 20.0  # both joints did work
@@ -179,7 +178,7 @@ def test_rig_files_load(name):
     pam_types = {"rig_6bar_20_10.yaml": ("dmsp20", "dmsp10"), "rig_8bar_10_10.yaml": ("dmsp10", "dmsp10")}
     assert (params.shoulder.pam_type, params.elbow.pam_type) == pam_types[name]
     assert params.supply_pressure == {"rig_6bar_20_10.yaml": 6e5, "rig_8bar_10_10.yaml": 8e5}[name]
-    assert Rig.from_yaml(CONFIG / name).step(5.0, 5.0, dt=0.01).joints == JOINTS
+    assert Rig.from_yaml(CONFIG / name).step(5.0, 5.0, dt=0.01).joints == ACTIVE_JOINTS
 
 
 def _write(tmp_path: Path, plant_yaml: str) -> Path:

@@ -22,6 +22,7 @@ import numpy as np
 
 from spanmorph_ros.core.config import ConfigError, build, param, read_ros_params, section, to_flat, unflatten
 from spanmorph_ros.core.dac import Dac
+from spanmorph_ros.core.joints import ACTIVE_JOINTS, MUSCLES, muscle_names, with_wrist
 from spanmorph_ros.core.plant.gas import GasParams
 from spanmorph_ros.core.plant.integrate import (
     IntegrationError,
@@ -35,14 +36,7 @@ from spanmorph_ros.core.plant.pam import PamTypes
 from spanmorph_ros.core.plant.sensors import SensorParams, SimulatedSensors
 from spanmorph_ros.core.plant.valve import InvalidCommand, check_command
 
-JOINTS = ("shoulder", "elbow")
-"""Actuated joints, in command and sample order."""
-MUSCLES = ("A", "B")
-"""Muscles of a pair: A pulls toward the joint's upper stop, B toward the lower one."""
-WRIST = "wrist"
-"""The passive joint, linked to the elbow (theta2 = theta1)."""
-
-__all__ = ["JOINTS", "MUSCLES", "WRIST", "IntegrationError", "InvalidCommand", "JointState", "PlantError",
+__all__ = ["IntegrationError", "InvalidCommand", "JointState", "PlantError",
            "PlantParams", "PressureLimitError", "RawSample", "Rig", "RigState", "Trajectory",
            "load_plant_params"]
 
@@ -83,7 +77,7 @@ class PlantParams:
 
     def validate(self) -> None:
         """Check the supply against the muscles' limits and build each joint once (its travel)."""
-        for name in JOINTS:
+        for name in ACTIVE_JOINTS:
             joint = getattr(self, name)
             pam = self.pam.get(joint.pam_type)
             if self.supply_pressure > pam.p_max:
@@ -203,21 +197,21 @@ Commands = Callable[[float], Sequence[float]] | Sequence[Sequence[float]] | np.n
 class Rig:
     """The simulated rig (or a subset of its joints, e.g. the single-joint bench of paper §II)."""
 
-    def __init__(self, params: PlantParams, seed: int = 0, joints: Sequence[str] = JOINTS) -> None:
-        """Build from validated ``params``; ``seed`` drives the sensor noise; ``joints`` a subset of JOINTS.
+    def __init__(self, params: PlantParams, seed: int = 0, joints: Sequence[str] = ACTIVE_JOINTS) -> None:
+        """Build from validated ``params``; ``seed`` seeds the sensor noise; ``joints`` some of ACTIVE_JOINTS.
 
         Raises:
             ConfigError: a value is out of range or the parameters are inconsistent (keys ``plant.*``).
             ValueError: an unknown or repeated joint name.
         """
-        if not joints or len(set(joints)) != len(joints) or any(j not in JOINTS for j in joints):
-            raise ValueError(f"joints must be distinct names from {JOINTS}, got {tuple(joints)!r}")
+        if not joints or len(set(joints)) != len(joints) or any(j not in ACTIVE_JOINTS for j in joints):
+            raise ValueError(f"joints must be distinct names from {ACTIVE_JOINTS}, got {tuple(joints)!r}")
         # Rebuilding validates every field and section, also of params made in code with replace().
         params = build(PlantParams, unflatten(to_flat(params)), prefix="plant.")
         self.params = params
         self.seed = seed
         self.joint_names = tuple(joints)
-        self.muscle_names = tuple(f"{j}_{m}" for j in self.joint_names for m in MUSCLES)
+        self.muscle_names = muscle_names(self.joint_names)
         self._models = []
         for name in self.joint_names:
             joint = getattr(params, name)
@@ -232,12 +226,12 @@ class Rig:
         self.reset()
 
     @classmethod
-    def from_params(cls, params: PlantParams, seed: int = 0, joints: Sequence[str] = JOINTS) -> Rig:
+    def from_params(cls, params: PlantParams, seed: int = 0, joints: Sequence[str] = ACTIVE_JOINTS) -> Rig:
         """Build a rig from ``params`` (same as the constructor)."""
         return cls(params, seed, joints)
 
     @classmethod
-    def from_yaml(cls, path: str | Path, seed: int = 0, joints: Sequence[str] = JOINTS) -> Rig:
+    def from_yaml(cls, path: str | Path, seed: int = 0, joints: Sequence[str] = ACTIVE_JOINTS) -> Rig:
         """Build a rig from the ``plant`` section of a ROS params file (see :func:`load_plant_params`)."""
         return cls(load_plant_params(path), seed, joints)
 
@@ -355,10 +349,7 @@ class Rig:
 
     def true_angles(self) -> dict[str, float]:
         """True joint angles theta [rad] by name, with the wrist (= elbow) when the elbow is simulated."""
-        angles = {m.name: m.theta_c + y[0] for m, y in zip(self._models, self._y, strict=True)}
-        if "elbow" in angles:
-            angles[WRIST] = angles["elbow"]
-        return angles
+        return with_wrist({m.name: m.theta_c + y[0] for m, y in zip(self._models, self._y, strict=True)})
 
     def _check_arity(self, commands: Sequence[float]) -> Sequence[float]:
         if len(commands) != len(self.joint_names):
