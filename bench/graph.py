@@ -65,8 +65,9 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import PidState, RawSample, ValveCommand
 
+from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
-from spanmorph_ros.graph import Supervisor, default_config, rig_graph, write_overlay
+from spanmorph_ros.graph import Supervisor, rig_graph, write_overlay
 from spanmorph_ros.ros.convert import joint_state, ns_stamp, stamp_ns
 from spanmorph_ros.ros.topics import JOINTS_STATE, PID_STATE, RIG_RAW, VALVE_COMMAND
 

@@ -33,9 +33,9 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from spanmorph_ros.config_files import default_config  # noqa: E402
 from spanmorph_ros.core.plant.rig import Rig  # noqa: E402
 from spanmorph_ros.core.protocol import Direction, FrameDecoder, Sample, encode  # noqa: E402
-from spanmorph_ros.graph import default_config  # noqa: E402
 from spanmorph_ros.mcu.emulator import BoardParams, Emulator  # noqa: E402
 
 

@@ -47,8 +47,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import ValveCommand
 
+from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
-from spanmorph_ros.graph import Supervisor, default_config, rig_graph
+from spanmorph_ros.graph import Supervisor, rig_graph
 from spanmorph_ros.graph.supervisor import Child
 from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.convert import stamp_ns

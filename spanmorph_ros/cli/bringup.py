@@ -32,8 +32,9 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from spanmorph_ros.cli import UsageError, number, pathname
-from spanmorph_ros.graph import DISCOVERY_ENV, Graph, GraphError, Supervisor, build_graph
+from spanmorph_ros.graph import Graph, GraphError, Supervisor, build_graph
 from spanmorph_ros.graph.description import RECORDER, Argument, arguments
+from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
 if TYPE_CHECKING:
     from rclpy.client import Client

@@ -12,10 +12,10 @@ import math
 
 from spanmorph_ros.analysis.experiments import BAR, Progress, SineSpec, plot_runs, run_many, write_csv
 from spanmorph_ros.cli import UsageError, number, params_file, pathname
+from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.core.plant.rig import load_plant_params
-from spanmorph_ros.graph import default_config
 
 MAX_SAMPLES = 1_000_000
 """Most samples in one run (cycles * 2 pi / omega / dt): about 100 MB of trajectory, 3 min of simulation."""

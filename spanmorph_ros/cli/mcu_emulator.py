@@ -143,8 +143,8 @@ def apply_line_fault(faults: FaultParams, spec: FaultSpec) -> FaultParams:
 
 def run(args: argparse.Namespace) -> int:
     """Run the emulator until interrupted."""
+    from spanmorph_ros.config_files import default_config
     from spanmorph_ros.core.plant.rig import Rig
-    from spanmorph_ros.graph import default_config
     from spanmorph_ros.mcu.emulator import Emulator, Event, FaultParams
 
     params = board_params(args)

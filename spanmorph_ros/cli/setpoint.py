@@ -74,12 +74,9 @@ def _profile_changes(args: argparse.Namespace) -> dict[str, Any]:
 
 def _checked_span(text: str, config: Path | None) -> float:
     if config is None:
-        from spanmorph_ros.graph import CONFIG_DIR, DEFAULT_CONFIG, default_config
+        from spanmorph_ros.config_files import default_config
 
-        try:
-            config = default_config()
-        except OSError:  # ament_index without AMENT_PREFIX_PATH (a venv): default_config() does not catch it
-            config = CONFIG_DIR / DEFAULT_CONFIG
+        config = default_config()
         config = config if config.is_file() else None
     mapping, _ = load_params(config, None)
     value = parse_span(text, mapping)

@@ -199,7 +199,7 @@ def _simulate(args: argparse.Namespace, joints: list[str], options: SweepOptions
     """Run the sweep on the offline simulated bench, ``--workers`` processes."""
     from spanmorph_ros.analysis import sweep
     from spanmorph_ros.analysis.experiments import Progress
-    from spanmorph_ros.graph import default_config
+    from spanmorph_ros.config_files import default_config
 
     config = args.config or default_config()
     params = _checked_plant(config, joints, args.supply)
@@ -264,7 +264,7 @@ def _live(args: argparse.Namespace, joints: list[str], options: SweepOptions) ->
     from spanmorph_ros.analysis import sweep
     from spanmorph_ros.analysis.experiments import Progress
     from spanmorph_ros.analysis.live_sweep import run_live_sweep
-    from spanmorph_ros.graph import default_config
+    from spanmorph_ros.config_files import default_config
 
     config = params_file((args.config or default_config()).resolve())
     if args.backend == "sim":

@@ -10,20 +10,8 @@
 The names most users need are re-exported here.
 """
 
-from spanmorph_ros.graph.description import (
-    CONFIG_DIR,
-    DEFAULT_CONFIG,
-    DEFAULT_DISCOVERY,
-    DISCOVERY_ENV,
-    Graph,
-    GraphError,
-    NodeSpec,
-    build_graph,
-    default_config,
-    rig_graph,
-)
+from spanmorph_ros.graph.description import Graph, GraphError, NodeSpec, build_graph, rig_graph
 from spanmorph_ros.graph.supervisor import Child, Supervisor, ros_env, write_overlay
 
-__all__ = ["CONFIG_DIR", "DEFAULT_CONFIG", "DEFAULT_DISCOVERY", "DISCOVERY_ENV", "Child", "Graph",
-           "GraphError", "NodeSpec", "Supervisor", "build_graph", "default_config", "rig_graph", "ros_env",
+__all__ = ["Child", "Graph", "GraphError", "NodeSpec", "Supervisor", "build_graph", "rig_graph", "ros_env",
            "write_overlay"]

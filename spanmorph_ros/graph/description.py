@@ -17,16 +17,14 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple, TypedDict, cast
 
 from spanmorph_ros.backends.base import BACKENDS as BACKEND_MODULES
+from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.config import ConfigError, Spec, check_value, parse_value
 from spanmorph_ros.graph.parameters import NODE_PARAMETERS, check_files, check_set
 from spanmorph_ros.ros.dds import DEFAULT_DISCOVERY, DISCOVERY_ENV, DISCOVERY_RANGES
 
-PACKAGE = "spanmorph_ros"
 BACKENDS = tuple(BACKEND_MODULES)
 RECORDER = "recorder"
 """Module and node name of the recorder, which runs only with ``record``."""
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
-DEFAULT_CONFIG = "rig_6bar_20_10.yaml"
 DEFAULT_RATE = 1.0
 """The simulation's real-time factor without ``rate`` (real time)."""
 BAG_DIR = Path("bags")
@@ -111,19 +109,6 @@ class Argument:
             except ValueError as exc:
                 raise GraphError(f"{self.name}: {text!r}: {exc}") from None
         return text
-
-
-def default_config() -> Path:
-    """The default rig YAML: the installed share directory on a ROS install, else the repo's."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        share = Path(get_package_share_directory(PACKAGE)) / "config" / DEFAULT_CONFIG
-        if share.is_file():
-            return share
-    except (ImportError, LookupError, ValueError, OSError):
-        pass
-    return CONFIG_DIR / DEFAULT_CONFIG
 
 
 def arguments() -> tuple[Argument, ...]:

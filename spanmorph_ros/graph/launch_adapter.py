@@ -13,14 +13,14 @@ import sys
 from collections.abc import Mapping
 from typing import Any, Protocol
 
+from spanmorph_ros.config_files import PACKAGE
 from spanmorph_ros.graph.description import (
-    DISCOVERY_ENV,
-    PACKAGE,
     arguments,
     build_graph,
     parameter_values,
     parse_launch,
 )
+from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
 LIST_FORMAT = " (a space-separated list, shell-quoted as needed)"
 """Appended to the description of the launch arguments that take several values."""

@@ -21,13 +21,9 @@ from pathlib import Path
 
 import yaml
 
-from spanmorph_ros.graph.description import (
-    DEFAULT_DISCOVERY,
-    DISCOVERY_ENV,
-    PACKAGE,
-    NodeSpec,
-    parameter_values,
-)
+from spanmorph_ros.config_files import PACKAGE
+from spanmorph_ros.graph.description import NodeSpec, parameter_values
+from spanmorph_ros.ros.dds import DEFAULT_DISCOVERY, DISCOVERY_ENV
 
 STACK_DUMP_WAIT = 0.2
 """Time a node that did not stop gets to print its stacks (SIGUSR1) before it is SIGKILLed [s]."""

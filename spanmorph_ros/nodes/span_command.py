@@ -23,7 +23,6 @@ is rejected with the reason. If the clock goes back (a simulation restarted), th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
@@ -34,10 +33,10 @@ from spanmorph_msgs.msg import RawSample
 from spanmorph_msgs.msg import SpanCommand as SpanCommandMsg
 from std_msgs.msg import Float64
 
+from spanmorph_ros.config_files import config_dir
 from spanmorph_ros.core.config import ConfigError, build, param, to_flat, unflatten
 from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, span_to_tip
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, SpanProfile, make_profile
-from spanmorph_ros.graph import CONFIG_DIR, default_config
 from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_lockstep
@@ -53,14 +52,6 @@ class SpanCommandParams:
 
     publish_rate: float = param(50.0, "rate of /span/command on the node clock (not used with lockstep: "
                                 "one command per plant sample, /rig/raw)", unit="Hz", lo=1.0, hi=1000.0)
-
-
-def config_dir() -> Path:
-    """The package config directory (installed share, else the repo's), where relative CSV names are found."""
-    try:
-        return default_config().parent
-    except OSError:  # ament_index without AMENT_PREFIX_PATH (a venv): default_config() does not catch it
-        return CONFIG_DIR
 
 
 def _seconds(later: Time, earlier: Time) -> float:

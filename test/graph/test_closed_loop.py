@@ -32,7 +32,8 @@ from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import PidState, SpanCommand, ValveCommand, WingTarget
 from std_msgs.msg import Float64
 
-from spanmorph_ros.graph import Supervisor, build_graph, default_config, rig_graph
+from spanmorph_ros.config_files import default_config
+from spanmorph_ros.graph import Supervisor, build_graph, rig_graph
 from spanmorph_ros.ros import dds
 
 SPAN_TOL = 1.0

@@ -20,7 +20,8 @@ from harness import spin_until
 from rclpy.node import Node
 from spanmorph_msgs.msg import WingTarget
 
-from spanmorph_ros.graph import NodeSpec, Supervisor, default_config
+from spanmorph_ros.config_files import default_config
+from spanmorph_ros.graph import NodeSpec, Supervisor
 from spanmorph_ros.ros.topics import WING_TARGET
 
 

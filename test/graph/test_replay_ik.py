@@ -23,7 +23,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import WingTarget
 
-from spanmorph_ros.graph import NodeSpec, Supervisor, build_graph, default_config
+from spanmorph_ros.config_files import default_config
+from spanmorph_ros.graph import NodeSpec, Supervisor, build_graph
 from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.ros import dds
 

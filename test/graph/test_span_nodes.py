@@ -24,10 +24,11 @@ from spanmorph_msgs.msg import SpanCommand as SpanCommandMsg
 from spanmorph_msgs.msg import WingTarget
 from std_msgs.msg import Float64
 
+from spanmorph_ros.config_files import CONFIG_DIR
 from spanmorph_ros.core.kinematics import KinematicsParams
 from spanmorph_ros.core.mapping import MappingParams, span_to_joints, span_to_tip
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, make_profile
-from spanmorph_ros.graph import CONFIG_DIR, NodeSpec, Supervisor
+from spanmorph_ros.graph import NodeSpec, Supervisor
 from spanmorph_ros.nodes.avian_mapping import AvianMapping
 from spanmorph_ros.nodes.inverse_kinematics import InverseKinematics
 from spanmorph_ros.nodes.span_command import SpanCommand

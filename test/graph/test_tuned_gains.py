@@ -23,9 +23,9 @@ import pytest
 from spanmorph_ros.analysis import sweep
 from spanmorph_ros.analysis.fig15 import Series, Stages, span_omega, tracking
 from spanmorph_ros.cli import main
+from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.config import build
 from spanmorph_ros.core.plant.rig import load_plant_params
-from spanmorph_ros.graph import default_config
 from spanmorph_ros.recording.reader import Bag
 
 JOINTS = ("shoulder", "elbow")

@@ -19,10 +19,12 @@ import yaml
 from ament_index_python.packages import get_package_prefix
 
 from spanmorph_ros.cli import UsageError, bringup
-from spanmorph_ros.graph import DISCOVERY_ENV, GraphError, Supervisor, build_graph, default_config
-from spanmorph_ros.graph.description import PACKAGE, arguments, parse_launch
+from spanmorph_ros.config_files import PACKAGE, default_config
+from spanmorph_ros.graph import GraphError, Supervisor, build_graph
+from spanmorph_ros.graph.description import arguments, parse_launch
 from spanmorph_ros.graph.launch_adapter import NodeExited, launch_arguments, launch_nodes, on_node_exit
 from spanmorph_ros.graph.supervisor import executable
+from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
 RIG = ["valve_driver", "potentiometer_publisher", "joint_pid_shoulder", "joint_pid_elbow",
        "inverse_kinematics", "avian_mapping", "span_command"]

@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 
 from spanmorph_ros.cli import bringup, main
-from spanmorph_ros.graph import default_config, supervisor
+from spanmorph_ros.config_files import default_config
+from spanmorph_ros.graph import supervisor
 from spanmorph_ros.graph.description import GraphError, build_graph, parameter_values, parse_launch
 from spanmorph_ros.graph.launch_adapter import launch_nodes
 from spanmorph_ros.graph.parameters import (

@@ -10,10 +10,10 @@ import pytest
 
 from spanmorph_ros.analysis import sweep
 from spanmorph_ros.cli import main
+from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.core.plant.rig import load_plant_params
 from spanmorph_ros.core.sysid import Dataset, InsufficientDataError, Model, NyquistError, simulate
-from spanmorph_ros.graph import default_config
 from spanmorph_ros.recording.errors import UnknownTopicError
 from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.writer import BagWriter, Topic
