@@ -38,10 +38,10 @@ from scipy.optimize import least_squares
 
 from spanmorph_ros.core.config import param
 
-__all__ = ["Band", "Dataset", "FitError", "FitOptions", "FrequencyPoint", "InsufficientDataError", "Model",
-           "NyquistError", "SineFit", "SysidError", "TimeFit", "Validation", "check_sampling",
+__all__ = ["MIN_SAMPLES", "Band", "Dataset", "FitError", "FitOptions", "FrequencyPoint",
+           "InsufficientDataError", "Model", "NyquistError", "SineFit", "SysidError", "TimeFit", "Validation", "check_sampling",
            "fit_frequency_response", "fit_sine", "fit_time_domain", "frequency_point", "simulate", "srivc",
-           "validate"]
+           "validate", "wrap_phase"]
 
 MIN_SAMPLES = 8
 """Fewest samples a window may hold for any fit (4 sine-fit coefficients, with a margin)."""

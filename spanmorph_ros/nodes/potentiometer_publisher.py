@@ -21,7 +21,6 @@ again. SPAU pressures are not converted here (the valve driver publishes FluidPr
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,6 +39,7 @@ from spanmorph_ros.core.calibration import (
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.core.joints import ACTIVE_JOINTS, WRIST, WRIST_FOLLOWS
+from spanmorph_ros.core.rate import RateMeter
 from spanmorph_ros.ros.convert import joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_lockstep
@@ -78,7 +78,7 @@ class PotentiometerPublisher(Node):
         self._fresh = Freshness((RIG_RAW,), self._monitor.timeout,
                                 (lambda: self.get_clock().now().nanoseconds) if self._lockstep else self._now)
         self._last: tuple[int, int, JointState] | None = None  # (seq, stamp ns, state) of the last sample
-        self._arrivals: deque[int] = deque()  # steady ns of the samples in the rate window
+        self._rate = RateMeter(self._monitor.rate_window)  # /rig/raw arrivals, on the steady clock
         self._epoch: int | None = None  # stamp [ns] of the first sample, the filters' time origin
         self._issue: str | None = None  # the latest reading problem and when it happened
         self._issue_at = 0
@@ -104,13 +104,14 @@ class PotentiometerPublisher(Node):
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / params.check_rate, self._check, clock=self._steady)
         self._fresh.timeout = params.timeout
+        self._rate.window = params.rate_window
         self._monitor = params
 
     # --- samples --------------------------------------------------------------------------------
 
     def _on_raw(self, msg: RawSample) -> None:
         now = self._now()
-        self._arrivals.append(now)
+        self._rate.arrive(now)
         self._counts["samples"] += 1
         if len(msg.joints) != len(msg.pot_counts):
             self._note(now, f"malformed sample: {len(msg.joints)} joints, {len(msg.pot_counts)} counts; "
@@ -162,11 +163,8 @@ class PotentiometerPublisher(Node):
 
     def _check(self) -> None:
         now = self._now()
-        window = int(self._monitor.rate_window * 1e9)
-        arrivals = self._arrivals
-        while arrivals and now - arrivals[0] > window:
-            arrivals.popleft()
-        rate = (len(arrivals) - 1) / ((arrivals[-1] - arrivals[0]) * 1e-9) if len(arrivals) > 1 else 0.0
+        window = self._rate.window_ns
+        rate = self._rate.rate(now)
         values = {"rate_hz": f"{rate:.1f}", **self._counts}
         self._fresh.expire()
         state = self._fresh.state(RIG_RAW)
