@@ -24,10 +24,10 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
+from harness import Probe
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import PidState, SpanCommand, ValveCommand, WingTarget
 from std_msgs.msg import Float64
@@ -47,15 +47,15 @@ def _seconds(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-class Listener:
-    """An in-process node recording what the graph publishes, with receive times.
+class Listener(Probe):
+    """The test's node recording what the graph publishes, with receive times.
 
     Receive times order what this node saw; latencies inside the graph are taken from header stamps,
     because this node handles one callback per spin and may lag behind the graph.
     """
 
     def __init__(self) -> None:
-        self.node = Node("closed_loop_test")
+        super().__init__("closed_loop_test")
         self.span: deque[tuple[float, float, float]] = deque(maxlen=2000)  # (rx, stamp [s], span %)
         self.commands: deque[tuple[float, float]] = deque(maxlen=2000)  # /span/command (stamp [s], span %)
         self.valves: dict[str, deque[tuple[float, float, float]]] = {j: deque(maxlen=2000)
@@ -63,47 +63,28 @@ class Listener:
         self.state_t = 0.0  # receive time of the latest /joints/state
         self.state_stamp = 0.0  # its header stamp [s]
         self.pid: deque[tuple[float, float, float]] = deque(maxlen=4000)
-        self.statuses: deque[tuple[float, str, int, str]] = deque(maxlen=4000)  # (rx, name, level, message)
-        n = self.node
-        n.create_subscription(WingTarget, "/wing/measured", lambda m: self.span.append(
+        self.subscribe(WingTarget, "/wing/measured", lambda m: self.span.append(
             (time.monotonic(), _seconds(m.header.stamp), m.span_pct)), 50)
-        n.create_subscription(SpanCommand, "/span/command", lambda m: self.commands.append(
+        self.subscribe(SpanCommand, "/span/command", lambda m: self.commands.append(
             (_seconds(m.header.stamp), m.span_pct)), 50)
-        n.create_subscription(JointState, "/joints/state", self._state, 50)
+        self.subscribe(JointState, "/joints/state", self._state, 50)
         for j in self.valves:
-            n.create_subscription(ValveCommand, f"/valve/{j}/command", lambda m, j=j: self.valves[j].append(
+            self.subscribe(ValveCommand, f"/valve/{j}/command", lambda m, j=j: self.valves[j].append(
                 (time.monotonic(), m.volts, _seconds(m.header.stamp))), 50)
-        n.create_subscription(PidState, "/pid/shoulder/state",
-                              lambda m: self.pid.append((time.monotonic(), m.output, m.error)), 50)
-        n.create_subscription(DiagnosticArray, "/diagnostics", self._diag, 50)
-        self.setpoint = n.create_publisher(Float64, "/span/setpoint", 10)
-        self.params = n.create_client(SetParameters, "/joint_pid_shoulder/set_parameters")
+        self.subscribe(PidState, "/pid/shoulder/state",
+                       lambda m: self.pid.append((time.monotonic(), m.output, m.error)), 50)
+        self.setpoint = self.publisher(Float64, "/span/setpoint")
+        self.params = self.node.create_client(SetParameters, "/joint_pid_shoulder/set_parameters")
 
     def _state(self, msg: JointState) -> None:
         self.state_t, self.state_stamp = time.monotonic(), _seconds(msg.header.stamp)
 
-    def _diag(self, msg: DiagnosticArray) -> None:
-        now = time.monotonic()
-        self.statuses.extend((now, s.name, s.level[0], s.message) for s in msg.status)
-
-    def reported(self, node: str, since: float, error: bool) -> bool:
+    def reported_error(self, node: str, since: float, error: bool) -> bool:
         """True once ``node`` has published an ERROR (or, with ``error=False``, a non-ERROR) status."""
-        return any(t > since and node in name and (level == ERROR) == error
-                   for t, name, level, _ in self.statuses)
-
-    def spin_until(self, predicate, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            rclpy.spin_once(self.node, timeout_sec=0.02)
-            if predicate():
-                return True
-        return False
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
+        return bool(self.reported(node, since, prefix=True, where=lambda s: (s.level == ERROR) == error))
 
     def command_span(self, value: float) -> None:
-        assert self.spin_until(lambda: self.setpoint.get_subscription_count() > 0, 10.0)
+        self.wait_matched([self.setpoint], timeout=10.0, what="span_command")
         self.setpoint.publish(Float64(data=value))
 
     def settled(self, target: float, since: float, window: float = 1.0, sim: bool = False) -> bool:
@@ -124,10 +105,10 @@ def _start(tmp_path_factory, specs, files, name: str):
     dds.init()
     listener = Listener()
     try:
-        assert listener.spin_until(lambda: len(listener.span) > 20, 30.0), "no /wing/measured from the graph"
+        assert listener.poll(lambda: len(listener.span) > 20, 30.0), "no /wing/measured from the graph"
         yield sup, children, listener
     finally:
-        listener.node.destroy_node()
+        listener.close()
         rclpy.shutdown()
         sup.stop_all(5.0)
 
@@ -150,12 +131,12 @@ def test_measured_span_settles_at_40_then_60_in_sim_time(lockstep_graph):
     for target in (40.0, 60.0):
         # The sim does not wait for this node, so the setpoint lands at a sim time of its own: the
         # settling time starts at the last span command tick that still held the previous value.
-        assert g.spin_until(lambda: len(g.commands) > 0, WALL_TIMEOUT)
+        assert g.poll(lambda: len(g.commands) > 0, WALL_TIMEOUT)
         held = g.commands[-1][1]
         g.command_span(target)
-        assert g.spin_until(lambda held=held: g.commands[-1][1] != held, WALL_TIMEOUT)
+        assert g.poll(lambda held=held: g.commands[-1][1] != held, WALL_TIMEOUT)
         t0 = max(stamp for stamp, value in g.commands if value == held)
-        assert g.spin_until(lambda target=target, t0=t0: g.settled(target, t0, sim=True), WALL_TIMEOUT), (
+        assert g.poll(lambda target=target, t0=t0: g.settled(target, t0, sim=True), WALL_TIMEOUT), (
             f"span did not settle at {target} %: last {[round(p[2], 2) for p in list(g.span)[-10:]]}")
         assert g.span[-1][1] - t0 <= SETTLE + 1.0
 
@@ -164,26 +145,26 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     sup, children, g = graph
     pot = children["potentiometer_publisher"]
     g.command_span(60.0)
-    assert g.spin_until(lambda: g.settled(60.0, time.monotonic() - 0.5), WALL_TIMEOUT)  # the precondition
+    assert g.poll(lambda: g.settled(60.0, time.monotonic() - 0.5), WALL_TIMEOUT)  # the precondition
     sup.stop(pot)
     try:
         centred = lambda: all(q and q[-1][1] == 5.0 and q[-1][0] > g.state_t for q in g.valves.values())
-        assert g.spin_until(centred, 2.0), "valves were not centred after the feedback stopped"
+        assert g.poll(centred, 2.0), "valves were not centred after the feedback stopped"
         t_last_feedback, last_stamp = g.state_t, g.state_stamp
         centre_stamp = max(min(stamp for _, v, stamp in q if stamp > last_stamp and v == 5.0)
                            for q in g.valves.values())
         assert centre_stamp - last_stamp <= 0.2
-        assert g.spin_until(lambda: g.reported("joint_pid", t_last_feedback, error=True), 1.0)
+        assert g.poll(lambda: g.reported_error("joint_pid", t_last_feedback, error=True), 1.0)
     finally:
         # Restart the potentiometer publisher (also if the checks failed, for the next test).
         t_restart = time.monotonic()
         children["potentiometer_publisher"] = sup.start(pot.spec, CONFIG)
     # Control resumes on its own, with no other restart (how well it tracks is the lockstep test's).
-    assert g.spin_until(lambda: g.settled(60.0, t_restart), WALL_TIMEOUT)
+    assert g.poll(lambda: g.settled(60.0, t_restart), WALL_TIMEOUT)
     # The listener takes one callback per spin, so the status may still be queued behind the spans.
-    assert g.spin_until(lambda: g.reported("joint_pid_shoulder", t_restart, error=False), 2.0), [
-        (round(t - t_restart, 2), level, message) for t, name, level, message in g.statuses
-        if "joint_pid_shoulder" in name and t > t_restart - 1.0]
+    assert g.poll(lambda: g.reported_error("joint_pid_shoulder", t_restart, error=False), 2.0), [
+        (round(s.rx - t_restart, 2), s.level, s.message)
+        for s in g.reported("joint_pid_shoulder", t_restart - 1.0, prefix=True)]
 
 
 def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):
@@ -197,7 +178,7 @@ def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):
         name="pid.kp", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=new_kp))])
     t_set = time.monotonic()
     future = g.params.call_async(request)
-    assert g.spin_until(future.done, 5.0) and future.result().results[0].successful
+    assert g.poll(future.done, 5.0) and future.result().results[0].successful
     t_done = time.monotonic()
     g.spin_for(0.3)
     # The switch happens between t_set and t_done (+ one control period): check those steps. A

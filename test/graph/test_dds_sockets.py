@@ -15,9 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
-import rclpy
-from harness import spin_until
-from rclpy.node import Node
+from harness import Probe
 from spanmorph_msgs.msg import WingTarget
 
 from spanmorph_ros.config_files import default_config
@@ -67,11 +65,11 @@ def pipeline():
 
 
 def test_nodes_bind_udp_only_on_loopback_and_talk_over_shared_memory(ros, pipeline):
-    probe = Node("socket_probe")
+    probe = Probe("socket_probe", diagnostics=False, spin_timeout=0.05)
     targets: list[WingTarget] = []
-    probe.create_subscription(WingTarget, WING_TARGET, targets.append, 10)
+    probe.subscribe(WingTarget, WING_TARGET, targets.append, 10)
     # /wing/target exists only once /span/command went from one node process to the other
-    spin_until(lambda: rclpy.spin_once(probe, timeout_sec=0.05), lambda: len(targets) >= 3, 30.0)
+    probe.spin_until(lambda: len(targets) >= 3, 30.0, what="3 /wing/target messages")
     assert targets[-1].span_pct == pytest.approx(50.0)
     sockets = {name: udp_sockets(pid) for name, pid in pipeline.items()}
     for name, bound in sockets.items():
@@ -81,7 +79,7 @@ def test_nodes_bind_udp_only_on_loopback_and_talk_over_shared_memory(ros, pipeli
     # span_command writes /span/command into avian_mapping's shared-memory port, named by its UDP port
     avian_ports = {port for _address, port in sockets["avian_mapping"]}
     assert shm_ports(pipeline["span_command"]) & avian_ports, "span_command does not use shared memory"
-    probe.destroy_node()
+    probe.close()
 
 
 def test_requesting_dds_security_stops_the_node_instead_of_running_unsecured(tmp_path):

@@ -67,6 +67,19 @@ class Launch:
         self._pump.join(5.0)
         return code
 
+    def ended(self, timeout: float, after: str) -> int:
+        """Its exit code; fails the test if it still runs ``timeout`` s ``after`` what it says."""
+        try:
+            return self.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the launch still runs {timeout:g} s after {after}:\n" + self.output())
+
+    def assert_stopped_cleanly(self, code: int) -> None:
+        """Exit 0, nothing of the session left, every node of :data:`RIG` finished cleanly."""
+        assert code == 0, self.output()
+        assert not self.leftovers(), self.output()
+        assert len(re.findall(r"process has finished cleanly", self.output())) == len(RIG), self.output()
+
     def leftovers(self) -> list[int]:
         return _session(self.proc.pid)
 
@@ -119,13 +132,7 @@ def test_ctrl_c_stops_the_launched_graph_with_exit_0(launch, ros):
     time.sleep(1.0)  # let the graph run
     assert len(run.leftovers()) == len(RIG) + 1, run.output()  # the launch and its nodes
     run.proc.send_signal(signal.SIGINT)
-    try:
-        code = run.wait(20.0)
-    except subprocess.TimeoutExpired:
-        pytest.fail("the launch still runs 20 s after SIGINT:\n" + run.output())
-    assert code == 0, run.output()
-    assert not run.leftovers(), run.output()
-    assert len(re.findall(r"process has finished cleanly", run.output())) == len(RIG), run.output()
+    run.assert_stopped_cleanly(run.ended(20.0, "SIGINT"))
 
 
 @pytest.mark.parametrize(("argument", "line"), [
@@ -146,10 +153,7 @@ def test_a_setting_no_node_would_take_is_refused_before_any_node_starts(launch, 
 
 def test_a_node_that_exits_ends_the_whole_launch_with_a_non_zero_status(launch):
     run = launch("set:=joint_pid_shoulder:pid.u_min:=8")  # in range, but above u_max: the node refuses it
-    try:
-        code = run.wait(60.0)
-    except subprocess.TimeoutExpired:
-        pytest.fail("the launch still runs 60 s after starting a node that exits:\n" + run.output())
+    code = run.ended(60.0, "starting a node that exits")
     assert code == 1, run.output()
     assert re.search(r"pid\.u_min: must be below u_max", run.output()), run.output()
     exited = r"joint_pid_shoulder-\d+ exited with code 2: stopping the graph"
@@ -163,10 +167,4 @@ def test_a_node_stopped_from_outside_stops_the_graph_with_exit_0(launch, ros):
     assert _wait_up(run, 60.0), run.output()
     pid = int(re.search(r"\[span_command-\d+\]: process started with pid \[(\d+)\]", run.output()).group(1))
     os.kill(pid, signal.SIGINT)
-    try:
-        code = run.wait(20.0)
-    except subprocess.TimeoutExpired:
-        pytest.fail("the launch still runs 20 s after span_command stopped:\n" + run.output())
-    assert code == 0, run.output()
-    assert not run.leftovers(), run.output()
-    assert len(re.findall(r"process has finished cleanly", run.output())) == len(RIG), run.output()
+    run.assert_stopped_cleanly(run.ended(20.0, "span_command stopped"))

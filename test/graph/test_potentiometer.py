@@ -14,9 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
-from harness import spin_until
-from rclpy.executors import SingleThreadedExecutor
+from harness import Probe, Status, stop
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -30,43 +28,33 @@ NAME = "potentiometer_publisher"
 RAD_PER_COUNT = math.pi / 1023
 
 
-class Rig:
+class Rig(Probe):
     """A tester node that publishes /rig/raw and records /joints/state and our diagnostics."""
 
     def __init__(self, node: Node | None) -> None:
-        self.tester = Node("pot_tester")
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.tester)
-        if node is not None:
-            self.executor.add_node(node)
-        self.raw_pub = self.tester.create_publisher(RawSample, "/rig/raw", 200)
+        super().__init__("pot_tester", *([] if node is None else [node]))
+        self.raw_pub = self.publisher(RawSample, "/rig/raw", 200)
         self.states: list[JointState] = []
-        self.diags: list[tuple[int, str, dict[str, str]]] = []
-        self.diag_stamps: list[int] = []  # the header stamp [ns] of each entry of diags
         self.seq = 0
-        subs = [self.tester.create_subscription(JointState, "/joints/state", self.states.append, 200),
-                self.tester.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)]
-        if node is not None:  # in-process: wait for both ends of every connection
-            subs += node.subscriptions
-        self.spin_until(lambda: self.raw_pub.get_subscription_count() >= 1
-                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=60.0)  # with a start
+        self.subscribe(JointState, "/joints/state", self.states.append, 200)
+        # in-process: wait for both ends of every connection; with a start of the node
+        self.wait_matched(subscriptions=[s for n in (self.node, *self.nodes) for s in n.subscriptions],
+                          timeout=60.0, what="potentiometer_publisher")
 
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        for s in msg.status:
-            if s.name == f"{NAME}: {STATUS}":
-                self.diags.append((s.level[0], s.message, {kv.key: kv.value for kv in s.values}))
-                self.diag_stamps.append(stamp_ns(msg.header.stamp))
+    @property
+    def diags(self) -> list[Status]:
+        """Our node's statuses, oldest first."""
+        return self.reported(f"{NAME}: {STATUS}")
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 20.0, feed: Sequence[int] | None = None,
+    def feed_until(self, done: Callable[[], bool], timeout: float = 20.0, feed: Sequence[int] = (),
                    joints: Sequence[str] = ("shoulder", "elbow")) -> None:
         """Spin until ``done()``; meanwhile publish raw counts ``feed`` of ``joints`` at 100 Hz."""
-        spin_until(lambda: self.executor.spin_once(timeout_sec=0.005), done, timeout,
-                   None if feed is None else lambda: self.publish(feed, joints=joints))
+        self.spin_until(done, timeout, lambda: self.publish(feed, joints=joints), what="potentiometer state")
 
     def publish(self, counts: Sequence[int], stamp_ns_: int | None = None,
                 joints: Sequence[str] = ("shoulder", "elbow")) -> int:
         """Publish one raw sample; return its stamp [ns]."""
-        ns = self.tester.get_clock().now().nanoseconds if stamp_ns_ is None else stamp_ns_
+        ns = self.node.get_clock().now().nanoseconds if stamp_ns_ is None else stamp_ns_
         msg = RawSample(joints=list(joints), pot_counts=list(counts), seq=self.seq)
         msg.header.stamp = ns_stamp(ns)
         self.seq += 1
@@ -74,11 +62,7 @@ class Rig:
         return ns
 
     def level(self) -> int | None:
-        return self.diags[-1][0] if self.diags else None
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.tester.destroy_node()
+        return self.diags[-1].level if self.diags else None
 
 
 def make_rig(**params: object) -> tuple[Rig, PotentiometerPublisher]:
@@ -134,20 +118,21 @@ def test_calibration_parameters_apply(ros):
 
 def test_reading_outside_the_adc_range_is_nan_and_warns(unfiltered):
     rig = unfiltered
-    rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
+    rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
     rig.publish([1024, 200])
     rig.spin_until(lambda: rig.level() == WARN and math.isnan(rig.states[-1].position[0]))
     assert rig.states[-1].position[1] == pytest.approx(200 * RAD_PER_COUNT)
-    level, message, values = rig.diags[-1]
-    assert "shoulder: ADC reading 1024 outside 0..1023" in message and values["invalid_readings"] == "1"
+    last = rig.diags[-1]
+    assert "shoulder: ADC reading 1024 outside 0..1023" in last.message
+    assert last.values["invalid_readings"] == "1"
 
 
 def test_rail_reading_warns(ros):
     rig, node = make_rig(**{"calibration.rail_margin_counts": 5})
     try:
-        rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
-        rig.spin_until(lambda: rig.level() == WARN, feed=[100, 1020])
-        assert "elbow: reading 1020 at an ADC rail" in rig.diags[-1][1]
+        rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
+        rig.feed_until(lambda: rig.level() == WARN, feed=[100, 1020])
+        assert "elbow: reading 1020 at an ADC rail" in rig.diags[-1].message
         assert rig.states[-1].position[1] == pytest.approx(1020 * RAD_PER_COUNT)  # still published
     finally:
         rig.close()
@@ -158,12 +143,12 @@ def test_samples_stopping_raise_error_and_resuming_clears_it(ros):
     rig, node = make_rig(**{"raw_rate_window": 0.2})
     try:
         rig.spin_until(lambda: rig.level() == WARN)
-        assert rig.diags[-1][1] == "waiting for /rig/raw"
-        rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
+        assert rig.diags[-1].message == "waiting for /rig/raw"
+        rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
         rig.spin_until(lambda: rig.level() == ERROR)
-        assert "no /rig/raw sample for" in rig.diags[-1][1] and "timeout 0.1 s" in rig.diags[-1][1]
-        rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
-        assert rig.diags[-1][1].endswith(" Hz")
+        assert "no /rig/raw sample for" in rig.diags[-1].message and "timeout 0.1 s" in rig.diags[-1].message
+        rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
+        assert rig.diags[-1].message.endswith(" Hz")
     finally:
         rig.close()
         node.destroy_node()
@@ -177,22 +162,22 @@ MALFORMED_RAW = {"2 joints, 1 count": (("shoulder", "elbow"), [100]),
 def test_a_malformed_sample_is_refused_whole_and_a_stream_of_them_is_no_sample(unfiltered, case):
     rig = unfiltered
     joints, counts = MALFORMED_RAW[case]
-    rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
+    rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
     n = len(rig.states)
-    rig.spin_until(lambda: rig.level() == ERROR, feed=counts, joints=joints)  # only malformed ones now
-    message = rig.diags[-1][1]
+    rig.feed_until(lambda: rig.level() == ERROR, feed=counts, joints=joints)  # only malformed ones now
+    message = rig.diags[-1].message
     assert message.startswith("no /rig/raw sample for")
     assert message.endswith(f"; malformed sample: {len(joints)} joints, {len(counts)} counts; refused")
     assert len(rig.states) <= n + 1  # nothing published for them (one good sample may have been in flight)
-    rig.spin_until(lambda: rig.level() == OK, feed=[100, 200])
+    rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
 
 
 def test_unknown_joint_warns_and_is_skipped(unfiltered):
     rig = unfiltered
     rig.publish([100, 200, 300], joints=("shoulder", "elbow", "tail"))
-    rig.spin_until(lambda: rig.states and rig.level() == WARN and "waiting" not in rig.diags[-1][1])
+    rig.spin_until(lambda: rig.states and rig.level() == WARN and "waiting" not in rig.diags[-1].message)
     assert rig.states[-1].name == ["shoulder", "elbow", "wrist"]
-    assert rig.diags[-1][1] == "joint 'tail' has no calibration; skipped"
+    assert rig.diags[-1].message == "joint 'tail' has no calibration; skipped"
 
 
 def test_process_publishes_one_state_per_raw_sample_at_100_hz(ros):
@@ -212,8 +197,8 @@ def test_process_publishes_one_state_per_raw_sample_at_100_hz(ros):
     rig = None
     try:
         rig = Rig(None)
-        rig.spin_until(lambda: rig.states, timeout=60.0, feed=[0, 0])  # until the node hears us
-        rig.spin_until(lambda: any(d[0] == OK for d in rig.diags), timeout=20.0)  # then stale: no feed
+        rig.feed_until(lambda: rig.states, timeout=60.0, feed=[0, 0])  # until the node hears us
+        rig.spin_until(lambda: any(d.level == OK for d in rig.diags), timeout=20.0)  # then stale: no feed
         sent: list[int] = []
 
         def counted() -> list[JointState]:  # the states of the samples below, not of the warm-up
@@ -232,19 +217,15 @@ def test_process_publishes_one_state_per_raw_sample_at_100_hz(ros):
         assert [s.position[0] for s in counted()] == pytest.approx([(300 + k) * RAD_PER_COUNT
                                                                     for k in range(300)])
         window = 1.0  # [s] the node's rate_window (default)
-        rig.spin_until(lambda: rig.diag_stamps and rig.diag_stamps[-1] > sent[-1], timeout=20.0)
-        judged = [(at, float(values["rate_hz"])) for at, (_, _, values) in zip(rig.diag_stamps, rig.diags,
-                                                                                 strict=True)
-                  if sent[0] + (window + 0.05) * 1e9 <= at <= sent[-1]]
+        rig.spin_until(lambda: rig.diags and rig.diags[-1].stamp > sent[-1], timeout=20.0)
+        judged = [(d.stamp, float(d.values["rate_hz"])) for d in rig.diags
+                  if sent[0] + (window + 0.05) * 1e9 <= d.stamp <= sent[-1]]
         assert judged, "no status while the feed ran"
         for at, rate in judged:
             fed = sum(at - window * 1e9 <= t <= at for t in sent) / window  # [Hz] sent in its window
             assert rate > 0.5 * fed, (rate, fed)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20.0) == 0
+        assert stop(proc, signal.SIGINT, grace=20.0) == 0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        stop(proc, signal.SIGKILL)
         if rig is not None:
             rig.close()

@@ -17,17 +17,16 @@ from pathlib import Path
 
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from harness import Probe, Status
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.recording.verify import verify
 from spanmorph_ros.recording.writer import METADATA, RESERVE
+from spanmorph_ros.ros.diagnostics import ERROR
 
 CLI = [sys.executable, "-m", "spanmorph_ros.cli"]
 NODE = [sys.executable, "-m", "spanmorph_ros.nodes.recorder"]
@@ -54,59 +53,26 @@ def disk(tmp_path: Path) -> Iterator[Path]:
             subprocess.run(["umount", "-l", str(mnt)], check=True)
 
 
-@pytest.fixture()
-def start(tmp_path: Path) -> Iterator:
-    """``start(cmd, name)`` runs ``cmd`` in a process group of its own, output to tmp/<name>.log;
-    every group still running at the end is SIGKILLed."""
-    procs: list[subprocess.Popen] = []
-
-    def run(cmd: list[str], name: str) -> subprocess.Popen:
-        with open(tmp_path / f"{name}.log", "w") as log:
-            procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                          start_new_session=True))
-        return procs[-1]
-
-    yield run
-    for proc in procs:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-
-
-class Rig:
+class Rig(Probe):
     """The test's node: fills /fill, and collects the recorder's statuses and /joints/state."""
 
     def __init__(self) -> None:
-        self.node = Node("disk_full_test")
-        self.pub = self.node.create_publisher(String, "/fill", 10)
-        self.statuses: list[tuple[float, int, str]] = []  # (monotonic time, level, message)
-        self.states: list[float] = []  # monotonic receive times of /joints/state
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._diagnostics, 100)
-        self.node.create_subscription(JointState, "/joints/state",
-                                      lambda _: self.states.append(time.monotonic()), 100)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
+        super().__init__("disk_full_test", spin_timeout=0.002)
+        self.pub = self.publisher(String, "/fill")
+        self.states = self.record(JointState, "/joints/state")  # (monotonic receive time, message)
         self.sent = 0
 
-    def _diagnostics(self, msg: DiagnosticArray) -> None:
-        self.statuses += [(time.monotonic(), s.level[0], s.message) for s in msg.status if s.name == STATUS]
+    def errors(self) -> list[Status]:
+        return self.reported(STATUS, level=ERROR)
 
-    def errors(self) -> list[tuple[float, int, str]]:
-        return [s for s in self.statuses if s[1] == 2]
+    def _fill(self) -> None:
+        if self.pub.get_subscription_count():
+            self.pub.publish(String(data=f"{self.sent:08d}" + os.urandom(PAYLOAD // 2).hex()))
+            self.sent += 1
 
     def run(self, until, timeout: float, fill: bool = True) -> None:
         """Spin (publishing ~500 /fill messages per second if ``fill``) until ``until()``."""
-        end = time.monotonic() + timeout
-        while not until():
-            assert time.monotonic() < end, "condition not reached in time"
-            if fill and self.pub.get_subscription_count():
-                self.pub.publish(String(data=f"{self.sent:08d}" + os.urandom(PAYLOAD // 2).hex()))
-                self.sent += 1
-            self.executor.spin_once(timeout_sec=0.002)
-
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
+        self.spin_until(until, timeout, self._fill if fill else None, period=0.0)
 
 
 @pytest.fixture()
@@ -144,11 +110,11 @@ def one_error_line(log: str) -> str:
     return line
 
 
-def test_a_full_disk_closes_the_bag_and_the_recorder_keeps_running(disk, start, rig, tmp_path):
+def test_a_full_disk_closes_the_bag_and_the_recorder_keeps_running(disk, spawn, rig, tmp_path):
     bag = disk / "bag"
-    rec = start([*CLI, "record", "/fill", "-o", str(bag), *SMALL], "rec")
+    rec = spawn([*CLI, "record", "/fill", "-o", str(bag), *SMALL], "rec", stdin=subprocess.DEVNULL)
     rig.run(lambda: rig.errors(), timeout=60)
-    _, _, message = rig.errors()[0]
+    message = rig.errors()[0].message
     assert str(bag) in message and "No space left on device" in message, message
     first = len(rig.errors())
     rig.run(lambda: len(rig.errors()) > first + 1, timeout=10, fill=False)  # still publishing its ERROR
@@ -161,29 +127,30 @@ def test_a_full_disk_closes_the_bag_and_the_recorder_keeps_running(disk, start, 
     assert "the node keeps running (on_write_error: keep_running)" in line and str(bag) in line
 
 
-def test_on_write_error_exit_exits_1_with_a_valid_bag(disk, start, rig, tmp_path):
+def test_on_write_error_exit_exits_1_with_a_valid_bag(disk, spawn, rig, tmp_path):
     bag = disk / "bag"
     params = [f"output:={bag}", "topics:=/fill", "compression:=none", "chunk_size:=4096",
               "flush_period:=0.05", "write_reserve:=32768", "on_write_error:=exit"]
-    rec = start([*NODE, "--ros-args", *[a for p in params for a in ("-p", p)]], "rec")
+    rec = spawn([*NODE, "--ros-args", *[a for p in params for a in ("-p", p)]], "rec",
+                stdin=subprocess.DEVNULL)
     rig.run(lambda: rec.poll() is not None, timeout=60)
     assert rec.returncode == 1
     assert_closed(bag)
     assert "exiting (on_write_error: exit)" in one_error_line((tmp_path / "rec.log").read_text())
 
 
-def test_bringup_record_keeps_the_rig_running_on_a_full_disk(disk, start, rig, tmp_path):
+def test_bringup_record_keeps_the_rig_running_on_a_full_disk(disk, spawn, rig, tmp_path):
     bag = disk / "bag"
     # 18 topics: the summary repeats every schema, so the reserve is larger than with one topic
     small = [f"recorder:{k}:={v}" for k, v in (("compression", "none"), ("chunk_size", 4096),
                                                ("flush_period", 0.05), ("write_reserve", 131072))]
-    bringup = start([*CLI, "bringup", "--sim", "--record", "--bag", str(bag), "--duration", "40",
-                     *[a for s in small for a in ("--set", s)]], "bringup")
+    bringup = spawn([*CLI, "bringup", "--sim", "--record", "--bag", str(bag), "--duration", "40",
+                     *[a for s in small for a in ("--set", s)]], "bringup", stdin=subprocess.DEVNULL)
     rig.run(lambda: rig.errors() or bringup.poll() is not None, timeout=60, fill=False)
     assert bringup.poll() is None, (tmp_path / "bringup.log").read_text()
-    failed_at = rig.errors()[0][0]
+    failed_at = rig.errors()[0].rx
     rig.run(lambda: time.monotonic() > failed_at + 3.0, timeout=10, fill=False)
-    after = [t for t in rig.states if t > failed_at + 1.0]
+    after = [t for t, _ in rig.states if t > failed_at + 1.0]
     assert len(after) > 100, f"/joints/state: {len(after)} messages in the 2 s after the recorder failed"
     assert bringup.poll() is None
     bringup.send_signal(signal.SIGINT)

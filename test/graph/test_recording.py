@@ -15,13 +15,14 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from harness import stop, wait_matched
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Duration
@@ -35,7 +36,6 @@ from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.verify import verify
 from spanmorph_ros.recording.writer import BagWriter, Topic
-from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.topics import PUBLISH_DEPTH
 
 SECONDS = float(os.environ.get("SPANMORPH_RECORD_SECONDS", "3"))
@@ -77,38 +77,10 @@ TRAFFIC = [
 
 
 @pytest.fixture()
-def node():
-    dds.init()  # loopback sockets, as every node of the project
+def node(ros):
     n = rclpy.create_node("recording_test")
     yield n
     n.destroy_node()
-    rclpy.shutdown()
-
-
-@pytest.fixture()
-def spawn(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen]]:
-    """``spawn(cmd, name, **popen)``: a process in a group of its own, output to tmp/<name>.log;
-    groups still running when the test ends are SIGKILLed."""
-    procs: list[subprocess.Popen] = []
-
-    def start(cmd: list[str], name: str, **kwargs) -> subprocess.Popen:
-        with open(tmp_path / f"{name}.log", "w") as log:
-            procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                          **kwargs))
-        return procs[-1]
-
-    yield start
-    for proc in procs:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-
-
-def wait_matched(publishers: list, count: int = 1, timeout: float = 15.0) -> None:
-    end = time.monotonic() + timeout
-    while any(p.get_subscription_count() < count for p in publishers):
-        assert time.monotonic() < end, "recorder did not subscribe"
-        time.sleep(0.01)
 
 
 def publish(node, traffic: list, scale: float, seconds: float, *, subscribers: int = 1,
@@ -124,7 +96,7 @@ def publish(node, traffic: list, scale: float, seconds: float, *, subscribers: i
     time. With ``acked`` it also waits until every subscriber acknowledged everything."""
     pubs = [(node.create_publisher(typ, topic, PUBLISH_DEPTH), topic, rate * scale, make)
             for topic, typ, rate, make, _ in traffic]
-    wait_matched([p for p, *_ in pubs], count=subscribers)
+    wait_matched([p for p, *_ in pubs], count=subscribers, what="recorder subscriptions")
     events = sorted((k / rate, i) for i, (_, _, rate, _) in enumerate(pubs)
                     for k in range(int(seconds * rate)))
     actions = sorted((at or {}).items())
@@ -201,11 +173,6 @@ def decoded_indices(path: Path) -> dict[str, list[int]]:
     return out
 
 
-def stop(proc: subprocess.Popen, sig: int) -> int:
-    proc.send_signal(sig)
-    return proc.wait(timeout=20)
-
-
 WINDOW = 500
 """Most messages sent and not yet in the bag: half the recorder's queue (``qos_depth`` 1000 per
 topic) and of the publishers' history (``PUBLISH_DEPTH``), so neither can overflow."""
@@ -234,7 +201,7 @@ def test_nothing_is_lost_at_graph_rates(node, tmp_path, spawn, scale):
     while tail.messages() < sum(sent.values()):
         assert time.monotonic() < deadline, f"{tail.count} of {sum(sent.values())} messages in the bag"
         time.sleep(0.01)
-    assert stop(rec, signal.SIGINT) == 0
+    assert stop(rec, signal.SIGINT, grace=20.0) == 0
     report = verify(tmp_path / "bag")
     assert report.ok, report.problems
     counts = report.topic_counts()
@@ -454,7 +421,7 @@ def test_record_refuses_an_output_it_cannot_create(tmp_path, output, message):
 def test_record_resolves_relative_topic_names(node, tmp_path, spawn):
     rec = spawn([*CLI, "record", "joints/state", "-o", str(tmp_path / "bag")], "rec")
     sent, _ = publish(node, TRAFFIC[:1], 1.0, 1.0)
-    assert stop(rec, signal.SIGINT) == 0
+    assert stop(rec, signal.SIGINT, grace=20.0) == 0
     assert verify(tmp_path / "bag").topic_counts() == sent == {"/joints/state": 100}
 
 

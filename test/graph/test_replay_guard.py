@@ -3,18 +3,16 @@ unless allowed, remapped or left out; /diagnostics from the bag goes to /replay/
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
+from harness import Probe, stop
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import RawSample, WingTarget
@@ -60,17 +58,15 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-class Graph:
+class Graph(Probe):
     """The test's side of the domain: an optional fake driver and subscribers that count."""
 
     def __init__(self) -> None:
-        self.node = Node("replay_guard_test")
+        super().__init__("replay_guard_test", diagnostics=False, spin_timeout=0.01)
         self.got: dict[str, list] = {}
         for topic, typ in TOPICS.items():
             self.got[topic] = []
-            self.node.create_subscription(typ, topic, self.got[topic].append, 100)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
+            self.subscribe(typ, topic, self.got[topic].append)
         self.drivers: list[Node] = []
 
     def driver(self, name: str, publishes_raw: bool) -> None:
@@ -85,25 +81,19 @@ class Graph:
         proc = subprocess.Popen([*CLI, str(bag), *args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
         try:
-            end = time.monotonic() + timeout
-            while proc.poll() is None:
-                assert time.monotonic() < end, "the player did not finish"
-                self.executor.spin_once(timeout_sec=0.01)
-            settle = time.monotonic() + 0.3  # the last messages are still on their way
-            while time.monotonic() < settle:
-                self.executor.spin_once(timeout_sec=0.01)
+            self.spin_until(lambda: proc.poll() is not None, timeout, what="the player's end")
+            self.spin_for(0.3)  # the last messages are still on their way
             out, err = proc.communicate()
         finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            stop(proc, signal.SIGKILL, group=True)
         return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
     def counts(self) -> dict[str, int]:
         return {t: len(m) for t, m in self.got.items()}
 
     def close(self) -> None:
-        for node in [self.node, *self.drivers]:
+        super().close()
+        for node in self.drivers:
             node.destroy_node()
 
 

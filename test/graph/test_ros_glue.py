@@ -1,19 +1,19 @@
 """The ROS glue: parameters declared from core specs, run-time validation, the node runner."""
 
-import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import pytest
-import rclpy
+from harness import stop
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from spanmorph_ros.core.config import param
-from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import SHUTDOWN_GRACE
 
@@ -26,12 +26,10 @@ class Gains:
 
 
 @pytest.fixture()
-def node():
-    dds.init()
+def node(ros):
     n = Node("glue_test")
     yield n
     n.destroy_node()
-    rclpy.shutdown()
 
 
 def test_declares_with_ranges_and_tracks_changes(node):
@@ -53,96 +51,77 @@ def test_rejects_out_of_range_and_bad_choice(node):
     assert binding.value == Gains()
 
 
-STUCK_NODE = """
-import sys, time
+NODE = """
+import atexit, sys, time
 from rclpy.node import Node
-from spanmorph_ros.ros.runner import run
+from spanmorph_ros.ros.runner import SHUTDOWN_GRACE, run
 
-class Stuck(Node):
+MODE = sys.argv[1]
+STUCK = MODE in ("callback", "teardown")  # stuck in a callback or in the teardown; else a clean teardown
+
+class Tested(Node):
     def __init__(self):
-        super().__init__("stuck")
+        super().__init__("stuck" if STUCK else "quick_teardown")
         self.create_timer(0.01, self.tick)
 
     def tick(self):
         print("up", flush=True)
-        if sys.argv[1] == "callback":
+        if MODE == "callback":
             time.sleep(60)
 
     def shutdown(self):
-        time.sleep(60)
+        if STUCK:
+            time.sleep(60)
 
-sys.exit(run(Stuck, sys.argv[:1]))
+def slow_exit():
+    print("exiting", flush=True)
+    time.sleep(SHUTDOWN_GRACE + 1.0 if MODE == "slow" else 60.0)
+    print("exited", flush=True)
+
+if not STUCK:  # slow or hung: an exit that runs after run() returned, as the interpreter's and DDS' own
+    atexit.register(slow_exit)
+sys.exit(run(Tested, sys.argv[:1]))
 """
+"""The node of the runner tests; its argument: callback, teardown (where it is stuck), slow or hung (its
+exit after the teardown)."""
 
 
-def _start(script: str, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-c", script, *args], stdin=subprocess.DEVNULL,
+@contextmanager
+def _up(script: str, arg: str) -> Iterator[subprocess.Popen[str]]:
+    """The node ``script`` run with ``arg``, once it printed "up"; its group SIGKILLed at the end."""
+    proc = subprocess.Popen([sys.executable, "-c", script, arg], stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-
-
-def _kill(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+    try:
+        assert proc.stdout is not None and proc.stdout.readline() == "up\n"
+        yield proc
+    finally:
+        stop(proc, signal.SIGKILL, group=True)
 
 
 @pytest.mark.parametrize("where", ["callback", "teardown"])
 def test_a_stuck_node_prints_where_and_exits_1_before_the_supervisor_kills_it(where):
-    proc = _start(STUCK_NODE, where)
-    try:
-        assert proc.stdout.readline() == "up\n"
+    with _up(NODE, where) as proc:
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=20.0)
         elapsed = time.monotonic() - t0
-    finally:
-        _kill(proc)
     assert proc.returncode == 1
     assert SHUTDOWN_GRACE <= elapsed < 5.0  # 5 s: when Supervisor.stop SIGKILLs
     frame = {"callback": "in tick", "teardown": "in shutdown"}[where]
     assert "Timeout (" in err and frame in err, err  # faulthandler's dump names the stuck frame
 
 
-SLOW_EXIT_NODE = """
-import atexit, sys, time
-from rclpy.node import Node
-from spanmorph_ros.ros.runner import SHUTDOWN_GRACE, run
-
-class Quick(Node):
-    def __init__(self):
-        super().__init__("quick_teardown")
-        self.create_timer(0.01, self.tick)
-
-    def tick(self):
-        print("up", flush=True)
-
-def slow_exit():
-    print("exiting", flush=True)
-    time.sleep(SHUTDOWN_GRACE + 1.0 if sys.argv[1] == "slow" else 60.0)
-    print("exited", flush=True)
-
-atexit.register(slow_exit)  # runs after run() returned, as the interpreter's and DDS' own exit
-sys.exit(run(Quick, sys.argv[:1]))
-"""
-
-
 def test_a_slow_exit_after_the_teardown_is_not_cut_by_the_stop_deadline():
-    proc = _start(SLOW_EXIT_NODE, "slow")
-    try:
-        assert proc.stdout.readline() == "up\n"
+    with _up(NODE, "slow") as proc:
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20.0)
-    finally:
-        _kill(proc)
     assert proc.returncode == 0, err
     assert "Timeout (" not in err
     assert out.rstrip().endswith("exiting\nexited")  # the exit outlived SHUTDOWN_GRACE and ran to its end
 
 
 def test_a_hung_exit_after_the_teardown_ends_at_the_next_sigterm():
-    proc = _start(SLOW_EXIT_NODE, "hung")
-    try:
-        assert proc.stdout.readline() == "up\n"
+    with _up(NODE, "hung") as proc:
         proc.send_signal(signal.SIGINT)
         while (line := proc.stdout.readline()) == "up\n":
             pass
@@ -150,7 +129,5 @@ def test_a_hung_exit_after_the_teardown_ends_at_the_next_sigterm():
         proc.send_signal(signal.SIGINT)  # still ignored: a second Ctrl-C (terminal and launch) is harmless
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=20.0)
-    finally:
-        _kill(proc)
     assert proc.returncode == -signal.SIGTERM
     assert "Timeout (" not in err
