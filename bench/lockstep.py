@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -33,9 +32,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from spanmorph_ros.core.lockstep import parse_tally
 from spanmorph_ros.ros import dds
-
-STALE = re.compile(r"lockstep: (\d+) steps to sim time ([\d.]+) s, (\d+) stale")
 
 
 def run(extra: list[str], seconds: float, logs: Path, busy: int = 0) -> tuple[float, dict[int, tuple], str]:
@@ -64,7 +62,8 @@ def run(extra: list[str], seconds: float, logs: Path, busy: int = 0) -> tuple[fl
             loop.wait()
     (w0, s0), (w1, s1) = clock[0], clock[-1]
     log = (logs / "valve_driver.log").read_text()
-    line = next((m.group(0) for m in STALE.finditer(log)), "-")
+    tally = parse_tally(log)
+    line = "-" if tally is None else tally.line()
     for stale in (text for text in log.splitlines() if "stale step at" in text):
         line += "\n    " + stale
     return (s1 - s0) / (w1 - w0), states, line

@@ -9,7 +9,8 @@ It drives both joints of the default (6 bar, DMSP-20/DMSP-10) rig with u = 5 + 2
   CPU second of this process, which other load on the machine does not distort);
 * the same for the reference, scipy Radau at rtol 1e-9, and the ratio of the two speeds;
 * the RMS and largest joint-angle error of the stepper against the reference [deg];
-* the median cost of one ``Rig.step(u_s, u_e, dt=0.01)`` call, as the valve_driver node makes it.
+* the median cost of one ``Rig.step_codes(c_s, c_e, dt=0.01)`` call (DAC codes), as the valve_driver
+  node's sim backend makes it.
 """
 
 from __future__ import annotations
@@ -47,9 +48,9 @@ def _step_cost(params: PlantParams, dt: float, calls: int) -> float:
     rig = Rig(params, seed=0)
     costs = []
     for k in range(calls):
-        u = 5.0 + 2.0 * math.sin(0.5 * k * dt)
+        code = rig.dac.code(5.0 + 2.0 * math.sin(0.5 * k * dt))  # quantised by joint_pid in the graph
         start = time.perf_counter()
-        rig.step(u, u, dt=dt)
+        rig.step_codes(code, code, dt=dt)
         costs.append(time.perf_counter() - start)
     return statistics.median(costs)
 
@@ -86,7 +87,7 @@ def main() -> None:
     print(f"speed ratio stepper / reference: {ref_wall / wall:.1f} (CPU time: {ref_cpu / cpu:.1f})")
     for name, r, w in zip(traj.joints, rms, worst, strict=True):
         print(f"{name:>8}: RMS angle error {r:.4f} deg, max {w:.4f} deg")
-    print(f"Rig.step(dt={args.dt:g}) median cost: {per_call * 1e6:.1f} us per call "
+    print(f"Rig.step_codes(dt={args.dt:g}) median cost: {per_call * 1e6:.1f} us per call "
           f"({args.dt / per_call:.0f} x real time)")
 
 

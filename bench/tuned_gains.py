@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -40,6 +39,7 @@ from pathlib import Path
 
 from spanmorph_ros.analysis.fig15 import Series, Stages, Tracking, span_omega, tracking
 from spanmorph_ros.cli import main as spanmorph
+from spanmorph_ros.core.lockstep import parse_tally
 from spanmorph_ros.recording.reader import Bag
 
 JOINTS = ("shoulder", "elbow")
@@ -53,8 +53,6 @@ START = 5  # [s] of sim time: the analysed window is [START, DURATION]
 STEP_NS = 10_000_000  # the valve driver's sample period (rig YAML sample_rate 100 Hz)
 TOPICS = ("/span/command", "/joints/target", "/joints/state")
 BRINGUP_TIMEOUT = 120.0  # [s] of wall time per bring-up; load stretches it, and it judges nothing
-TALLY = re.compile(r"lockstep: (\d+) steps to sim time ([\d.]+) s, (\d+) stale")
-"""The valve driver's exit line in lockstep (spanmorph_ros/nodes/valve_driver.py)."""
 
 
 @dataclass(frozen=True)
@@ -62,7 +60,8 @@ class Run:
     """One bring-up: its tracking per joint, the driver's lockstep tally and the window's coverage."""
 
     tracking: dict[str, Tracking]
-    tally: tuple[int, float, int] | None  # (steps, sim time [s], stale steps); None: no tally line
+    tally: tuple[int, float, int] | None  # (steps, sim time [s], stale steps) of the driver's tally line;
+    # None: no tally line
     missing: dict[str, int]  # per topic, how many steps of the window it has no sample of (or extra)
     omega: float  # [rad/s] of the span command's sine fit
 
@@ -86,12 +85,6 @@ class Comparison:
     tuned: Run
     gains: Path
     sweep: str  # the key of SWEEPS the gains were tuned on
-
-
-def lockstep_tally(log: Path) -> tuple[int, float, int] | None:
-    """The valve driver's tally in its ``log``: (steps, sim time [s], stale steps); None without one."""
-    found = TALLY.search(log.read_text())
-    return None if found is None else (int(found[1]), float(found[2]), int(found[3]))
 
 
 def tune(out: Path, sweep: str = "short") -> Path:
@@ -166,7 +159,8 @@ def run(out: Path, name: str, extra: list[str]) -> Run:
     missing = {topic: len(window.symmetric_difference(stamps[topic])) for topic in TOPICS}
     omega = span_omega(stages)
     rows = {row.joint: row for row in tracking(stages, omega) if row.joint in JOINTS}
-    return Run(rows, lockstep_tally(logs / "valve_driver.log"), missing, omega)
+    tally = parse_tally((logs / "valve_driver.log").read_text())
+    return Run(rows, None if tally is None else tally[:3], missing, omega)
 
 
 def compare(out: Path, sweep: str = "short") -> Comparison:

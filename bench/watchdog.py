@@ -48,6 +48,7 @@ from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import ValveCommand
 
 from spanmorph_ros.config_files import default_config
+from spanmorph_ros.core.dac import load_dac_params
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.graph import Supervisor, rig_graph
 from spanmorph_ros.graph.supervisor import Child
@@ -57,8 +58,8 @@ from spanmorph_ros.ros.topics import DIAGNOSTICS, JOINTS_STATE, VALVE_COMMAND
 
 BOUND = 0.2
 """Kill-to-centre bound of issue 12 [s]."""
-CENTRE_V = 5.0
-"""The PIDs' ``pid.u_center`` in the rig YAML [V]: what a centred valve is commanded."""
+CENTRE_V = load_dac_params(default_config()).valve_centre
+"""The rig YAML's ``dac.valve_centre`` [V]: what a centred valve is commanded."""
 UP_TIMEOUT = 40.0
 """Longest wait for the graph (or a restarted node) to control again [s]."""
 CENTRE_TIMEOUT = 3.0

@@ -11,7 +11,6 @@
         radius: 0.0535               # stroke 0.28 of L0 over 90 deg
         eps_n: 0.14
         valve:
-          dac: {bits: 8, u_lo: 3.0, u_hi: 7.0}   # the paper limited the DAC span to <= 4 V
           exhaust_cda: 4.0e-7                    # calibrated vent-side restriction (docs/plant.md)
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}     # calibrated series restriction (docs/plant.md)
       elbow:
@@ -19,7 +18,6 @@
         radius: 0.0438               # stroke 0.28 of L0 over 110 deg
         eps_n: 0.14
         valve:
-          dac: {bits: 8, u_lo: 3.0, u_hi: 7.0}
           exhaust_cda: 4.0e-7
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}
       sensors:
@@ -27,14 +25,16 @@
           shoulder: {offset_counts: 100.0}   # reads it back with the same numbers (keeps 0 rad off the ADC rail)
       solver: {method: rosenbrock2, step: 0.001}
     # Rig-wide sections read by several nodes (core.kinematics, core.mapping, core.dac); SI units, rad.
-    dac: {bits: 8, u_lo: 3.0, u_hi: 7.0}  # the host's view of the board DAC (joint_pid counts, serial
-                                          # backend); must match the board (plant.*.valve.dac in sim)
+    # The valve DAC of the board, the one place it is set: joint_pid quantises with it, the
+    # valve_driver checks and applies those codes (serial board, simulated plant, mcu-emulator).
+    # The paper limited the DAC span to <= 4 V. valve_centre: the valve command of the spool
+    # centre [V], the PIDs' centre and the fail-safe centre (sent as its code).
+    dac: {bits: 8, u_lo: 3.0, u_hi: 7.0, valve_centre: 5.0}
     geometry:
       a1: 0.240                        # Table 1 link lengths [m]
       a2: 0.270
       a3: 0.190
       ik_mode: coupled_xy              # the rig's passive wrist is linked to the elbow
-      unreachable: clamp               # project onto the workspace and flag it
     span_map:
       x_max: 0.700                     # [A] straight-wing reach [m]
       y_max: 0.160                     # [A] a1 - a2 + a3 [m]

@@ -26,7 +26,7 @@ enum { NACK_BAD_LENGTH = 1, NACK_OUT_OF_RANGE = 2, NACK_UNKNOWN_TYPE = 3, NACK_N
 
 typedef struct {
     uint8_t counts[N_VALVES];  /* driven now */
-    uint8_t centre[N_VALVES];  /* the 5 V counts, also for the watchdog */
+    uint8_t centre[N_VALVES];  /* the 5 V counts (the host's dac.valve_centre code), also for the watchdog */
     uint16_t flags;
     uint16_t rx_crc_errors, rx_frame_errors, watchdog_trips, samples_dropped;
     uint8_t connected;

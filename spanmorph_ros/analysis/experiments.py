@@ -24,6 +24,9 @@ import numpy as np
 
 from spanmorph_ros.core.plant.rig import PlantParams, Rig
 
+__all__ = ["BAR", "Progress", "SineRun", "SineSpec", "deflection_pct", "plot_runs", "run_many", "run_sine",
+           "write_csv"]
+
 BAR = 1.0e5
 """Pascal per bar."""
 

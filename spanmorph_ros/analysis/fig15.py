@@ -36,6 +36,10 @@ from spanmorph_ros.recording.errors import UnknownTopicError, UnknownTypeError
 from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.ros.topics import JOINTS_STATE, JOINTS_TARGET, RIG_PRESSURE, SPAN_COMMAND, WING_TARGET
 
+__all__ = ["MIN_TARGET_STD", "PA_PER_BAR", "PRESSURE_PREFIX", "REQUIRED", "SPAN_FIELDS", "STAGE_TOPICS",
+           "Fig15Options", "Series", "Signals", "Stages", "Tracking", "fit_sine", "format_tracking",
+           "load_stages", "plot", "span_field", "span_omega", "tracking"]
+
 PRESSURE_PREFIX = RIG_PRESSURE.split("{")[0]
 REQUIRED = (SPAN_COMMAND, WING_TARGET, JOINTS_TARGET, JOINTS_STATE)
 PA_PER_BAR = 1e5

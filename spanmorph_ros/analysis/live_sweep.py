@@ -6,11 +6,13 @@ backend), ``potentiometer_publisher`` and a ``recorder`` (the joint's valve comm
 span_command. It then publishes ``u = offset + amplitude sin(w t)`` [V] on
 ``/valve/<joint>/command`` every ``dt`` (50 Hz as the paper), each frequency of
 :func:`~spanmorph_ros.analysis.sweep.plan` from phase 0 for its settle + analysed cycles, while
-every other valve is held at the 5 V centre; then stops the graph (the recorder closes the bag
-on SIGINT). The bag is analysed by :func:`~spanmorph_ros.analysis.sweep.analyse_bag`.
-``volts`` is the DAC output (the command quantised with the rig YAML's ``dac`` section),
-``dac_counts`` its code. A new graph per joint also restarts the simulated plant from its
-initial state, like the offline sweep's runs.
+every other valve is held at the centre (``dac.valve_centre``); then stops the graph (the
+recorder closes the bag on SIGINT). The bag is analysed by
+:func:`~spanmorph_ros.analysis.sweep.analyse_bag`. ``volts`` is the DAC output (the command
+quantised once with the rig YAML's ``dac`` section), ``dac_counts`` its code; the centre held on
+the other valves is ``dac.valve_centre`` with its code (:attr:`~spanmorph_ros.core.dac.Dac.centre`).
+A new graph per joint also restarts the simulated plant from its initial state, like the offline
+sweep's runs.
 
 Timing with the sim backend: lockstep (:mod:`spanmorph_ros.core.lockstep`; the graph's nodes get
 the parameters ``build_graph`` gives with ``lockstep``). This process takes the place of the
@@ -41,12 +43,14 @@ from pathlib import Path
 from typing import Any
 
 from spanmorph_ros.analysis.sweep import SweepError, SweepOptions, plan
-from spanmorph_ros.backends.base import CENTRE_V
-from spanmorph_ros.core.config import build, param, read_ros_params
-from spanmorph_ros.core.dac import Dac, DacParams
+from spanmorph_ros.core.config import param, read_ros_params
+from spanmorph_ros.core.dac import Dac, load_dac_params
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.graph import GraphError, NodeSpec, Supervisor, build_graph, rig_graph
 from spanmorph_ros.ros.topics import JOINTS_STATE, VALVE_COMMAND
+
+__all__ = ["LIVE_NODES", "LiveOptions", "LiveRun", "LiveSweepError", "graph_specs", "load_dac",
+           "run_live_sweep", "sample_period_ns", "schedule", "sweep_span_ns"]
 
 LIVE_NODES = ("valve_driver", "potentiometer_publisher")
 """The rig nodes an open-loop sweep needs (modules of :func:`~spanmorph_ros.graph.rig_graph`)."""
@@ -99,7 +103,7 @@ def load_dac(config: Path) -> Dac:
     Raises:
         ConfigError: the section is invalid (naming the file and key).
     """
-    return Dac(build(DacParams, read_ros_params(config).get("dac", {}), prefix="dac.", source=config))
+    return Dac(load_dac_params(config))
 
 
 def sample_period_ns(config: Path) -> int:
@@ -276,7 +280,8 @@ def _drive(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple
         pubs = _connect(sup, node, joint, live)
         clock = node.get_clock()
         step = round(options.dt * 1e9)
-        held = {j: ValveCommand(valve=j, volts=CENTRE_V, dac_counts=dac.code(CENTRE_V))
+        centre_v, centre = dac.centre
+        held = {j: ValveCommand(valve=j, volts=centre_v, dac_counts=centre)
                 for j in ACTIVE_JOINTS if j != joint}
         per_report = max(1, round(live.progress_period / options.dt))
         total = sum(n for _, n in steps)
@@ -337,8 +342,8 @@ def _drive_lockstep(sup: Supervisor, joint: str, options: SweepOptions, steps: l
         codes = [dac.code(options.offset + options.amplitude * math.sin(omega * k * options.dt))
                  for omega, n in steps for k in range(n)]
         sweep = [ValveCommand(valve=joint, volts=dac.volts(c), dac_counts=c) for c in codes]
-        held = [ValveCommand(valve=j, volts=CENTRE_V, dac_counts=dac.code(CENTRE_V))
-                for j in ACTIVE_JOINTS if j != joint]
+        centre_v, centre = dac.centre
+        held = [ValveCommand(valve=j, volts=centre_v, dac_counts=centre) for j in ACTIVE_JOINTS if j != joint]
         step = round(options.dt * 1e9)
         total = len(sweep)
         per_report = max(1, round(live.progress_period / options.dt))

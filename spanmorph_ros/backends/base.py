@@ -20,6 +20,13 @@ Timing: a :class:`HostTimedBackend` (the simulation) produces a sample only when
 :meth:`HostTimedBackend.tick`, once per sample period on the node's schedule; any other backend
 samples on its own clock (the board streams) and calls ``notify`` when samples are queued.
 
+Commands: a valve command is a voltage and the DAC code joint_pid quantised it to (the two fields
+of a ValveCommand). :meth:`Backend.command` checks that they agree (:meth:`~spanmorph_ros.core.dac.Dac.check`,
+the backend's DAC being the rig-wide ``dac`` section) and the backend applies exactly that code: the
+serial backend sends it to the board, the sim backend hands it to the plant, which does not round it
+again. The valve centre is ``dac.valve_centre``, quantised once to its code (the serial backend
+sends the board's own centre count once the board has told it).
+
 Safety: the node centres a valve whose commands went stale (a
 :class:`~spanmorph_ros.core.freshness.Freshness` on the steady clock) and every valve on shutdown
 (:meth:`Backend.centre`, then :meth:`Backend.close`); after each of its freshness checks it renews
@@ -39,13 +46,13 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, TypeVar
 
-from spanmorph_ros.core.plant.valve import check_command
+from spanmorph_ros.core.dac import Dac, DacCodeError
+from spanmorph_ros.core.plant.valve import InvalidCommand, check_command
+
+__all__ = ["BACKENDS", "Backend", "BackendHealth", "BackendStartError", "Declare", "HostTimedBackend",
+           "Level", "Sample", "UnknownValveError"]
 
 T = TypeVar("T")
-
-CENTRE_V = 5.0
-"""MPYE command of the spool centre, both ports closed [V] [P]: what a centred valve is sent (the
-serial backend sends the board's own centre count for exactly this value)."""
 
 BACKENDS = {"sim": "spanmorph_ros.backends.sim", "serial": "spanmorph_ros.backends.serial"}
 """Values of the valve_driver's ``backend`` parameter -> module providing ``create``."""
@@ -82,7 +89,7 @@ class Sample:
     pressure_counts: tuple[int, ...]
     """Pressure-transducer counts, index-aligned with :attr:`Backend.muscles`."""
     applied_v: tuple[float, ...]
-    """Voltage output to each valve during the sample period (after the DAC) [V]."""
+    """Voltage output to each valve during the sample period (the DAC output of its code) [V]."""
 
 
 class UnknownValveError(KeyError):
@@ -114,21 +121,30 @@ class Backend(ABC):
     Args:
         joints: valve (= joint) names, in sample order.
         muscles: pressure channel names ``<joint>_<A|B>``, in sample order.
-        initial_v: the command each valve holds before the first one [V].
+        dac: the valves' DAC (the rig-wide ``dac`` section); its ``valve_centre`` is the centre.
+        initial_v: the command each valve holds before the first one [V] (applied as its code).
     """
 
-    def __init__(self, joints: Sequence[str], muscles: Sequence[str], initial_v: Sequence[float]) -> None:
+    def __init__(self, joints: Sequence[str], muscles: Sequence[str], dac: Dac,
+                 initial_v: Sequence[float]) -> None:
         self.joints = tuple(joints)
         self.muscles = tuple(muscles)
+        self.dac = dac
         self._index = {name: i for i, name in enumerate(self.joints)}
         self._held = [float(v) for v in initial_v]
+        self._codes = [dac.code(v) for v in self._held]
         self.fault: str | None = None
         """A latched fault (see :meth:`_latch`), or None."""
 
     @property
     def held(self) -> tuple[float, ...]:
-        """The command each valve holds now [V], before the DAC, in joint order."""
+        """The command each valve holds now [V] (a ValveCommand's volts), in joint order."""
         return tuple(self._held)
+
+    @property
+    def held_codes(self) -> tuple[int, ...]:
+        """The DAC code each valve holds now, in joint order."""
+        return tuple(self._codes)
 
     @abstractmethod
     def start(self, notify: Callable[[], None]) -> None:
@@ -138,26 +154,34 @@ class Backend(ABC):
             BackendStartError: the rig cannot be reached at all (the message names it).
         """
 
-    def command(self, joint: str, volts: float) -> None:
-        """Hold ``volts`` [V] on the valve of ``joint`` until the next command.
+    def command(self, joint: str, volts: float, code: int) -> None:
+        """Hold DAC ``code`` on the valve of ``joint`` until the next command; ``volts`` [V] is its voltage.
 
         While a fault is latched (:attr:`fault`), valid commands are ignored: the valves stay centred.
 
         Raises:
             UnknownValveError: no such valve.
-            InvalidCommand: ``volts`` is NaN, infinite or outside 0-10 V; the valve keeps its
+            InvalidCommand: ``volts`` is NaN, infinite or outside 0-10 V, ``code`` is outside the
+                DAC's range, or the two disagree by more than half a DAC step; the valve keeps its
                 last good command.
         """
         i = self._valve(joint)
         value = check_command(volts, joint)
+        try:
+            self.dac.check(value, code)
+        except DacCodeError as exc:
+            raise InvalidCommand(joint, value, str(exc)) from None
         if self.fault is None:
             self._held[i] = value
+            self._codes[i] = code
             self._apply(i)
 
     def centre(self, joint: str | None = None) -> None:
-        """Send the valve of ``joint`` (None: every valve) to its centre, :data:`CENTRE_V`."""
+        """Send the valve of ``joint`` (None: every valve) to its centre: ``dac.valve_centre``'s code."""
+        volts, code = self.dac.params.valve_centre, self.dac.centre[1]
         for i in range(len(self.joints)) if joint is None else (self._valve(joint),):
-            self._held[i] = CENTRE_V
+            self._held[i] = volts
+            self._codes[i] = code
             self._apply(i)
 
     def _latch(self, fault: str) -> None:

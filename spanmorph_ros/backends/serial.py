@@ -5,8 +5,9 @@ HELLO_ACK that echoes this attempt's ``host_id``, checks the board's version and
 CONFIGURE if the sample rate or watchdog differ from the board's defaults and waits for its ACK
 (100 ms, 3 retries), and then runs the session: every SAMPLE becomes one
 :class:`~spanmorph_ros.backends.base.Sample` (queued, then ``notify``), a changed held command is
-sent as SET_VALVES at once (DAC counts from volts with the ``dac.*`` parameters, the same section
-joint_pid reports its ``dac_counts`` with; a valve held at 5 V gets the board's own centre count),
+sent as SET_VALVES at once (exactly the ValveCommand's ``dac_counts``, checked against its volts
+with the ``dac.*`` parameters, the rig-wide section joint_pid quantises with, except that the code
+of ``dac.valve_centre``, the centre, goes out as the board's own centre count from its HELLO_ACK),
 and a HEARTBEAT goes out when nothing else did for ``heartbeat_period``, but only within the node's
 feed lease (:meth:`SerialBackend.keepalive`): a driver whose executor stalls stops feeding the board
 and the board's watchdog centres the valves.
@@ -52,7 +53,6 @@ from dataclasses import dataclass
 import serial
 
 from spanmorph_ros.backends.base import (
-    CENTRE_V,
     Backend,
     BackendHealth,
     BackendStartError,
@@ -86,11 +86,15 @@ from spanmorph_ros.core.protocol import (
     SetValves,
     Status,
     StatusFlag,
-    _type_name,
     encode,
+    type_name,
     unwrap,
 )
 from spanmorph_ros.core.protocol import Sample as SampleMsg
+
+__all__ = ["CLOSE_TIMEOUT", "CONFIGURE_ATTEMPTS", "CONFIGURE_TIMEOUT", "DEFAULT_CONFIGURE", "IO_ERRORS",
+           "LATENCY_WINDOW", "RECENT", "SILENCE_PERIODS", "LinkState", "SerialBackend", "SerialParams",
+           "create"]
 
 DEFAULT_CONFIGURE = LinkParams().configure()
 """The board's configuration after HELLO (spec §4): CONFIGURE is sent only to change it."""
@@ -177,17 +181,17 @@ class SerialBackend(Backend):
 
     Args:
         params: the link settings.
-        dac: the valve DAC: command volts -> SET_VALVES counts.
+        dac: the valve DAC: checks a command's code against its volts; counts -> the volts reported.
         sample_rate: the SAMPLE rate to ask of the board [Hz].
     """
 
     def __init__(self, params: SerialParams, dac: DacParams, sample_rate: int) -> None:
-        super().__init__(ACTIVE_JOINTS, muscle_names(), [CENTRE_V] * len(ACTIVE_JOINTS))
+        converter = Dac(dac)
+        self._centre = (converter.centre[1],) * len(ACTIVE_JOINTS)  # until a HELLO_ACK tells
+        super().__init__(ACTIVE_JOINTS, muscle_names(), converter, [dac.valve_centre] * len(ACTIVE_JOINTS))
         self.params = params
-        self._dac = Dac(dac)
         self._configure = Configure(sample_rate, round(params.watchdog_timeout * 1000))
-        self._centre = tuple(self._dac.code(CENTRE_V) for _ in self.joints)  # until a HELLO_ACK tells
-        self._applied = tuple(self._dac.volts(c) for c in self._centre)
+        self._applied = tuple(self.dac.volts(c) for c in self._centre)
         self._queue: deque[tuple[int, Sample]] = deque()  # (arrival monotonic ns, sample)
         self._queued = False  # a notify for queued samples is outstanding (poll() clears it)
         self._latency: deque[int] = deque(maxlen=LATENCY_WINDOW)
@@ -456,10 +460,9 @@ class SerialBackend(Backend):
                 self._send_configure(port, now)
         elif self._dirty:  # RUNNING: a changed command goes out before anything else
             self._dirty = False
-            counts = tuple(c if v == CENTRE_V else self._dac.code(v)
-                           for v, c in zip(self._held, self._centre, strict=True))
+            counts = self._counts()
             self._send(port, SetValves(counts))
-            self._applied = tuple(self._dac.volts(c) for c in counts)
+            self._applied = tuple(self.dac.volts(c) for c in counts)
         elif now - self._last_tx >= self.params.heartbeat_period and now < self._lease_until:
             self._send(port, Heartbeat())
 
@@ -563,7 +566,7 @@ class SerialBackend(Backend):
     def _on_nack(self, port: serial.Serial, msg: Nack, now: float) -> None:
         self._counters["nacks"] += 1
         code = msg.code.name if isinstance(msg.code, NackCode) else str(msg.code)
-        self._notes["last_nack"] = f"{_type_name(msg.acked_type)} seq {msg.acked_seq}: {code}"
+        self._notes["last_nack"] = f"{type_name(msg.acked_type)} seq {msg.acked_seq}: {code}"
         if self._state not in (LinkState.CONFIGURING, LinkState.RUNNING):
             return  # e.g. the centre SET_VALVES sent before HELLO to a board that has reset
         if msg.code == NackCode.NOT_CONNECTED:
@@ -582,7 +585,7 @@ class SerialBackend(Backend):
         self._backoff = self.params.backoff_initial
         self._counters["sessions"] += 1
         self._last_sample = now
-        self._dirty = any(v != CENTRE_V for v in self._held)  # the HELLO centred the board's valves
+        self._dirty = self._counts() != self._centre  # the HELLO centred the board's valves
         self._notify()
 
     def _refuse(self, problem: str, now: float) -> None:
@@ -617,10 +620,16 @@ class SerialBackend(Backend):
 
     # --- frames out -----------------------------------------------------------------------------
 
+    def _counts(self) -> tuple[int, ...]:
+        """The held codes as SET_VALVES sends them: the centre's code (``dac.valve_centre``) becomes
+        the board's own centre count, every other code goes out as it is."""
+        host = self.dac.centre[1]
+        return tuple(board if c == host else c for c, board in zip(self._codes, self._centre, strict=True))
+
     def _send_centre(self, port: serial.Serial, why: str) -> None:
         seq = self._send(port, SetValves(self._centre))
         self._centre_due = False
-        self._applied = tuple(self._dac.volts(c) for c in self._centre)
+        self._applied = tuple(self.dac.volts(c) for c in self._centre)
         self._counters["centre_sent"] += 1
         self._notes["last_centre"] = f"SET_VALVES {list(self._centre)} seq {seq}, {why}"
 

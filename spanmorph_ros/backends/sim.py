@@ -1,14 +1,16 @@
 """The simulated rig behind the valve_driver: :class:`~spanmorph_ros.core.plant.rig.Rig`, host-timed.
 
-Each :meth:`SimBackend.tick` holds the valves' commands for one sample period (zero-order
-hold), steps the plant and queues its ADC sample, timestamped with the plant time. A
+Each :meth:`SimBackend.tick` holds the valves' DAC codes for one sample period (zero-order
+hold), steps the plant with them (:meth:`~spanmorph_ros.core.plant.rig.Rig.step_codes`: no second
+quantisation) and queues its ADC sample, timestamped with the plant time. A
 :class:`~spanmorph_ros.core.plant.rig.PlantError` (e.g. a pressure beyond a muscle's limit)
 latches a fault: the valves are centred, the plant stops (its state is kept for inspection)
 and health reports ERROR until the backend is rebuilt.
 
 Parameters (declared by :func:`create`): the plant, ``plant.*``
-(:class:`~spanmorph_ros.core.plant.rig.PlantParams`, the rig YAML's ``plant`` section), and
-``sim.seed`` (:class:`SimParams`).
+(:class:`~spanmorph_ros.core.plant.rig.PlantModelParams`, the rig YAML's ``plant`` section), its
+DAC, ``dac.*`` (:class:`~spanmorph_ros.core.dac.DacParams`, the rig-wide section joint_pid reads
+too), and ``sim.seed`` (:class:`SimParams`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,10 @@ from dataclasses import dataclass
 
 from spanmorph_ros.backends.base import BackendHealth, Declare, HostTimedBackend, Level, Sample
 from spanmorph_ros.core.config import param
-from spanmorph_ros.core.plant.rig import PlantError, PlantParams, Rig
+from spanmorph_ros.core.dac import DacParams
+from spanmorph_ros.core.plant.rig import PlantError, PlantModelParams, PlantParams, Rig
+
+__all__ = ["SimBackend", "SimParams", "create"]
 
 
 @dataclass(frozen=True)
@@ -33,12 +38,12 @@ class SimBackend(HostTimedBackend):
     """The simulated rig, stepped one sample period per :meth:`tick`.
 
     Args:
-        rig: the plant, at its initial state (its joints are the valves).
+        rig: the plant, at its initial state (its joints are the valves, its DAC theirs).
         sample_rate: samples per simulated second [Hz].
     """
 
     def __init__(self, rig: Rig, sample_rate: int) -> None:
-        super().__init__(rig.joint_names, rig.muscle_names, rig.last_commands)
+        super().__init__(rig.joint_names, rig.muscle_names, rig.dac, rig.last_commands)
         self.rig = rig
         self.period_ns = round(1e9 / sample_rate)
         self._dt = self.period_ns * 1e-9
@@ -59,7 +64,7 @@ class SimBackend(HostTimedBackend):
             return
         start = time.perf_counter()
         try:
-            raw = self.rig.step(*self._held, dt=self._dt)
+            raw = self.rig.step_codes(*self._codes, dt=self._dt)
         except PlantError as exc:
             self._latch(str(exc))
             if self._notify is not None:
@@ -100,7 +105,7 @@ class SimBackend(HostTimedBackend):
 
 
 def create(declare: Declare, sample_rate: int) -> SimBackend:
-    """Declare ``plant.*`` and ``sim.seed`` and build the simulated rig (see :mod:`.base`)."""
-    plant = declare(PlantParams, "plant.")
+    """Declare ``plant.*``, ``dac.*`` and ``sim.seed`` and build the simulated rig (see :mod:`.base`)."""
+    plant = PlantParams.of(declare(PlantModelParams, "plant."), declare(DacParams, "dac."))
     seed = declare(SimParams, "sim.").seed
     return SimBackend(Rig.from_params(plant, seed=seed), sample_rate)

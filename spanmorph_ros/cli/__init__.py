@@ -20,6 +20,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NoReturn
 
+__all__ = ["SUBCOMMANDS", "UsageError", "main", "number", "params_file", "pathname"]
+
 SUBCOMMANDS: dict[str, str] = {
     "map": "span -> tip target -> joint angles, with the FK check",
     "experiment": "offline experiments on the simulated rig (Figs 5-7 and general sine)",

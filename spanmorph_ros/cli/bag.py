@@ -23,6 +23,8 @@ from spanmorph_ros.recording.reader import RATE_RULE, Bag, format_info, info
 from spanmorph_ros.recording.recover import recover
 from spanmorph_ros.recording.verify import verify
 
+__all__ = ["register"]
+
 
 def register(subparsers: Any) -> None:
     """Add the ``bag`` subcommand and its actions to the ``spanmorph`` dispatcher."""

@@ -40,6 +40,10 @@ if TYPE_CHECKING:
     from rclpy.client import Client
     from rclpy.node import Node
 
+__all__ = ["END_GRACE", "MATCH_GRACE", "MIN_DURATION", "RUNNING_EXIT", "STARTING_EXIT", "STOP_TIMEOUT",
+           "UP_TIMEOUT", "graph_for", "register", "release_when_recorded", "report_exits", "run",
+           "start_graph", "stop_graph", "supervise", "wait_sim_time", "wait_up"]
+
 UP_TIMEOUT = 20.0
 """Seconds to wait for every node to join the graph [s]."""
 STOP_TIMEOUT = 5.0

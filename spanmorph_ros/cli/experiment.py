@@ -17,6 +17,8 @@ from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.core.plant.rig import load_plant_params
 
+__all__ = ["MAX_PRESSURES", "MAX_SAMPLES", "MIN_SAMPLES_PER_CYCLE", "register", "run"]
+
 MAX_SAMPLES = 1_000_000
 """Most samples in one run (cycles * 2 pi / omega / dt): about 100 MB of trajectory, 3 min of simulation."""
 MAX_PRESSURES = 20

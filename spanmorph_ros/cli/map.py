@@ -17,6 +17,8 @@ from spanmorph_ros.core.config import ConfigError, build, read_ros_params
 from spanmorph_ros.core.kinematics import IK_MODES, KinematicsParams, UnreachableError, datum_angles, forward
 from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, span_to_joints
 
+__all__ = ["load_params", "parse_span", "register", "run", "span_error"]
+
 
 def register(subparsers: Any) -> None:
     """Add the ``map`` subcommand to the ``spanmorph`` dispatcher."""

@@ -34,6 +34,9 @@ from spanmorph_ros.core.config import ConfigError, build
 if TYPE_CHECKING:
     from spanmorph_ros.mcu.emulator import BoardParams, Emulator, FaultParams
 
+__all__ = ["ACTIONS", "LINE_FAULTS", "MAX_AT", "MAX_DURATION_MS", "FaultSpec", "apply_line_fault",
+           "board_params", "parse_fault", "register", "run"]
+
 LINE_FAULTS = {"corrupt": "corrupt", "garbage": "garbage_rate", "drop": "drop", "truncate": "truncate"}
 """SPEC names of the line faults -> FaultParams fields."""
 ACTIONS = ("stall", "unplug")

@@ -16,6 +16,8 @@ from spanmorph_ros.cli import UsageError, pathname
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.recording.errors import BagError
 
+__all__ = ["register", "run"]
+
 
 def register(subparsers: Any) -> None:
     """Add the ``plot`` subcommand to the ``spanmorph`` dispatcher."""

@@ -23,6 +23,8 @@ from spanmorph_ros.recording.options import (
     check_topic_name,
 )
 
+__all__ = ["options_from", "register", "run"]
+
 
 def register(subparsers: Any) -> None:
     """Add the ``record`` subcommand to the ``spanmorph`` dispatcher."""

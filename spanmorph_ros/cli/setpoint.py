@@ -27,8 +27,10 @@ from typing import Any
 from spanmorph_ros.cli import UsageError, number, pathname
 from spanmorph_ros.cli.map import load_params, parse_span, span_error
 from spanmorph_ros.core.config import iter_specs
-from spanmorph_ros.core.mapping import SpanDomainError, span_to_tip
+from spanmorph_ros.core.mapping import SpanDomainError, domain_span
 from spanmorph_ros.core.profiles import ProfileParams
+
+__all__ = ["PROFILE_PREFIX", "register", "run"]
 
 PROFILE_PREFIX = "profile."
 _OPTION = {"kind": "profile"}
@@ -81,7 +83,7 @@ def _checked_span(text: str, config: Path | None) -> float:
     mapping, _ = load_params(config, None)
     value = parse_span(text, mapping)
     try:
-        span_to_tip(value, dataclasses.replace(mapping, out_of_domain="error"))
+        domain_span(value, dataclasses.replace(mapping, out_of_domain="error"))
     except SpanDomainError as exc:
         raise UsageError(span_error(text, exc)) from None
     return value

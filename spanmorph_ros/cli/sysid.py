@@ -36,6 +36,8 @@ if TYPE_CHECKING:
     Acquired = tuple[dict[str, list[Dataset]], dict[str, Any]]
     """A sweep's records per joint and the ``source`` entry of results.json."""
 
+__all__ = ["BAR", "MAX_WORKERS", "OPTIONAL_FLAGS", "format_summary", "register", "run_sweep"]
+
 BAR = 1.0e5
 """Pa per bar."""
 MAX_WORKERS = 64

@@ -22,6 +22,9 @@ import yaml
 
 from spanmorph_ros.cli import UsageError, pathname
 from spanmorph_ros.core.config import ConfigError, build
+from spanmorph_ros.core.dac import VALVE_CENTRE
+
+__all__ = ["register", "run", "write_gains"]
 
 
 def register(subparsers: Any) -> None:
@@ -98,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
                f"band {args.band} rad/s, model {model.describe()} (rad/V, s), loop delay "
                f"{options.loop_delay:g} s")
     path = write_gains(args.output, joint, values_out, comment)
-    span = min(pid.u_max - pid.u_center, pid.u_center - pid.u_min)
+    span = min(pid.u_max - VALVE_CENTRE, VALVE_CENTRE - pid.u_min)  # about the default dac.valve_centre
     print(f"{joint}: model {model.describe()} (angle [rad] vs valve voltage - centre [V]), "
           f"band {args.band} rad/s")
     print(f"{args.method}{' ' + args.form if args.method == 'imc' else ''}, closed-loop tau "

@@ -25,6 +25,9 @@ from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param, section
 
+__all__ = ["AngleFilter", "CountsOutOfRange", "FilterParams", "PotParams", "Potentiometer",
+           "PotentiometerParams", "PressureParams", "PressureSensor"]
+
 
 class CountsOutOfRange(ValueError):
     """An ADC reading lies outside 0 .. 2^bits - 1 (a corrupt sample or a wrong ``adc_bits``)."""

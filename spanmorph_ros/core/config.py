@@ -27,6 +27,10 @@ from typing import Any, TypeVar
 
 import yaml
 
+__all__ = ["WILDCARD", "ConfigError", "ParamsLoader", "Spec", "build", "check_value", "flatten", "iter_specs",
+           "load", "param", "parse_value", "read_params_file", "read_ros_params", "section", "to_flat",
+           "unflatten", "yaml_problem"]
+
 T = TypeVar("T")
 
 WILDCARD = "/**"

@@ -9,21 +9,33 @@ so 8 bits over 0-10 V step 39.2 mV, over a 4 V span 15.7 mV. A command is clippe
 steps (255) the 5 V centre of a span symmetric about 5 V lies between two codes: 5 V over 0-10 V
 becomes code 128 = 5.0196 V, inside the valve's overlap (docs/model.md 2.3: s_db = 0.02 of the
 stroke, a ±0.1 V overlap).
+
+This is the one home of the rig's DAC and of the valve centre: the rig-wide ``dac`` section of
+the rig YAML (``/**: ros__parameters: dac: {bits, u_lo, u_hi, valve_centre}``), read by joint_pid,
+the valve_driver (both backends: the simulated plant and the board on the serial line), the
+live sweep and the board emulator. joint_pid quantises once (:meth:`Dac.encode`) and publishes
+the command and its code; the driver applies exactly that code after :meth:`Dac.check`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
-from spanmorph_ros.core.config import ConfigError, param
+from spanmorph_ros.core.config import ConfigError, build, param, read_ros_params
 
+__all__ = ["MAX_BITS", "VALVE_CENTRE", "Dac", "DacCodeError", "DacParams", "load_dac_params"]
+
+VALVE_CENTRE = 5.0
+"""Default valve centre [V]: the MPYE command of the spool centre, both ports closed [P]."""
 MAX_BITS = 8
 """Widest DAC supported: ValveCommand carries the code in one byte (the rig's DAC is 8-bit [P])."""
 
 
 class DacCodeError(ValueError):
-    """A DAC code is outside 0 .. 2^bits - 1, or a command to encode is not finite."""
+    """A DAC code is outside 0 .. 2^bits - 1, a command to encode is not finite, or a command's
+    voltage and code disagree (:meth:`Dac.check`)."""
 
 
 @dataclass(frozen=True)
@@ -34,11 +46,26 @@ class DacParams:
     u_lo: float = param(0.0, "DAC output at code 0", unit="V", lo=0.0, hi=10.0)
     u_hi: float = param(10.0, "DAC output at the top code (the paper later limited the span to <= 4 V)",
                         unit="V", lo=0.0, hi=10.0)
+    valve_centre: float = param(VALVE_CENTRE, "valve command of the spool centre, both ports closed: the "
+                                "PID's centre (its output with zero error) and the centre the valve_driver "
+                                "and joint_pid fail safe to; sent as its DAC code", unit="V", lo=0.0, hi=10.0)
 
     def validate(self) -> None:
-        """Check that the span is not empty (u_lo < u_hi)."""
+        """Check that the span is not empty (u_lo < u_hi) and holds the valve centre."""
         if not self.u_lo < self.u_hi:
             raise ConfigError("u_lo", f"must be below u_hi = {self.u_hi:g} V, got {self.u_lo:g} V")
+        if not self.u_lo <= self.valve_centre <= self.u_hi:
+            raise ConfigError("valve_centre", f"must lie in the DAC span [u_lo, u_hi] = [{self.u_lo:g}, "
+                              f"{self.u_hi:g}] V, got {self.valve_centre:g} V")
+
+
+def load_dac_params(path: str | Path) -> DacParams:
+    """Read the rig-wide ``dac`` section of a ROS params YAML file (``/**: ros__parameters: dac``).
+
+    Raises:
+        ConfigError: naming the file, the dotted key (``dac.*``) and the allowed range.
+    """
+    return build(DacParams, read_ros_params(path).get("dac", {}), prefix="dac.", source=path)
 
 
 class Dac:
@@ -82,3 +109,33 @@ class Dac:
     def quantise(self, volts: float) -> float:
         """The voltage [V] the DAC actually outputs for command ``volts`` (clip, then round)."""
         return self.volts(self.code(volts))
+
+    def encode(self, volts: float) -> tuple[float, int]:
+        """``(volts clipped to [u_lo, u_hi] [V], its code)``: a consistent ValveCommand's two fields.
+
+        The code's output, :meth:`volts`, is within half a step of the clipped command.
+
+        Raises:
+            DacCodeError: ``volts`` is NaN or infinite.
+        """
+        code = self.code(volts)
+        return min(max(volts, self._u_lo), self._u_hi), code
+
+    @property
+    def centre(self) -> tuple[float, int]:
+        """``(valve_centre [V], its code)``: the centre command, quantised once."""
+        return self.encode(self.params.valve_centre)
+
+    def check(self, volts: float, code: int) -> int:
+        """``code`` if it is a DAC code whose output is within half a step of ``volts`` [V].
+
+        Raises:
+            DacCodeError: ``code`` is outside 0 .. 2^bits - 1, or its output is more than half a step
+                (plus rounding) from ``volts``.
+        """
+        out = self.volts(code)
+        if abs(out - volts) > self._step * (0.5 + 1e-9):
+            raise DacCodeError(f"dac_counts {code} is {out:.4f} V on the DAC ({self.params.bits} bits over "
+                               f"{self._u_lo:g}-{self._u_hi:g} V), not {volts:.4f} V: they differ by more "
+                               f"than half a step ({self._step / 2 * 1e3:.2f} mV)")
+        return code

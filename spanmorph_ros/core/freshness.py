@@ -24,6 +24,8 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable, Sequence
 
+__all__ = ["Freshness", "State"]
+
 
 class State(enum.Enum):
     """Freshness of one input."""

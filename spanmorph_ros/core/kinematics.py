@@ -23,9 +23,10 @@ against eq 19's 83.1/89.4/85.4/56.8/50.4 deg. ``general_3r`` reaches 14.34-84.97
 again the binding limit at both ends). ``paper_literal`` stays within the limits over 0-90.9 %
 but misses the tip by 52.6-315.7 mm over 25-75 % (246.1 mm at 50 %).
 
-Unreachable targets raise :class:`UnreachableError` unless ``unreachable = "clamp"``: then
-the wrist (the tip, in ``coupled_xy``) is projected radially onto the reachable annulus,
-keeping theta3, the joints are saturated to their limits and ``clamped`` is set.
+Unreachable targets raise :class:`UnreachableError` unless :func:`inverse` is called with
+``clamp=True`` (inverse_kinematics' ``unreachable_policy: clamp``): then the wrist (the tip, in
+``coupled_xy``) is projected radially onto the reachable annulus, keeping theta3, the joints are
+saturated to their limits and ``clamped`` is set.
 The hot path uses scalar :mod:`math` only.
 """
 
@@ -35,6 +36,9 @@ import math
 from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param
+
+__all__ = ["ANGLE_TOL", "IK_MODES", "IkSolution", "KinematicsParams", "TipPose", "UnreachableError",
+           "datum_angles", "forward", "inverse"]
 
 IK_MODES = ("coupled_xy", "general_3r", "paper_literal")
 """Names of the inverse kinematics modes; ``coupled_xy`` is the rig's default."""
@@ -82,9 +86,6 @@ class KinematicsParams:
     elbow_branch: str = param(
         "positive", "sign of the elbow flexion solution; only 'positive' fits Table 1 limits",
         choices=("positive", "negative"))
-    unreachable: str = param(
-        "error", "unreachable target: raise, or project onto the workspace and flag",
-        choices=("error", "clamp"))
     datum_sign: tuple[float, float, float] = param(
         (-1.0, 1.0, 1.0), "muscle datum sign sigma per joint (shoulder, elbow, wrist)", lo=-1.0, hi=1.0)
     datum_offset: tuple[float, float, float] = param(
@@ -141,20 +142,21 @@ def forward(shoulder: float, elbow: float, wrist: float, params: KinematicsParam
     )
 
 
-def inverse(x3: float, y3: float, theta3: float, params: KinematicsParams) -> IkSolution:
+def inverse(x3: float, y3: float, theta3: float, params: KinematicsParams, *,
+            clamp: bool = False) -> IkSolution:
     """Joint angles placing the tip at (x3, y3) [m] with hand angle theta3 [rad].
 
-    The mode, elbow branch and unreachable policy come from ``params`` (see module doc).
+    The mode and elbow branch come from ``params`` (see module doc); ``clamp`` projects an
+    unreachable target onto the workspace and the joint limits and sets ``clamped``.
 
     Raises:
         UnreachableError: the target is outside the workspace or violates a joint limit
-            (policy ``error``), or is not finite (any policy).
+            (without ``clamp``), or is not finite (either way).
     """
     mode = params.ik_mode
     target = (x3, y3, theta3)
     if not all(map(math.isfinite, target)):
         raise UnreachableError(target, mode, "the target is not finite")
-    clamp = params.unreachable == "clamp"
     if mode == "coupled_xy":
         l1, l2, px, py, point = params.a1 + params.a3, params.a2, x3, y3, "tip"
     else:  # eq 13: wrist position from the tip pose

@@ -9,20 +9,67 @@ chosen by stamps alone, so the target chain and the feedback path may race witho
 answer). The driver holds the plant at t_k until every active joint has answered (:class:`StepGate`), or until
 ``sim.lockstep_timeout`` of wall time has passed: it then steps on the commands it holds, and counts
 a *stale step*. With no stale step, a run is a function of its parameters alone: the same on a busy
-machine as on an idle one.
+machine as on an idle one. At exit the driver prints its count as one line (:class:`Tally`, read back
+from a log by :func:`parse_tally`).
 
 Plain Python: never imports rclpy. Times are integer nanoseconds (header stamps).
 """
 
 from __future__ import annotations
 
+import re
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
+
+__all__ = ["LOCKSTEP_DOC", "StepGate", "Tally", "TargetPairing", "parse_tally"]
 
 LOCKSTEP_DOC = ("run in lockstep with the simulated plant (valve_driver sim.lockstep): timeouts by "
                 "message stamps, span_command ticks on /rig/raw, joint_pid pairs targets by stamp "
                 "(read-only)")
 """Description of the ``lockstep`` parameter of span_command, joint_pid and potentiometer_publisher."""
+
+_TALLY_HEAD = re.compile(r"lockstep: \d+ steps to sim time ")
+_TALLY = re.compile(r"lockstep: (\d+) steps to sim time (\d+\.\d{3}) s, (\d+) stale \(([^()]*)\)")
+_MISSED = re.compile(r"(\S+) (\d+)")
+
+
+class Tally(NamedTuple):
+    """The valve driver's count of a lockstep run, printed at exit as one line (:meth:`line`)."""
+
+    steps: int
+    """Steps begun."""
+    sim_time_s: float
+    """Sim time [s] of the latest step (the line gives it to the ms)."""
+    stale: int
+    """Steps taken on the bound, before every joint had answered."""
+    missed: Mapping[str, int]
+    """Per joint, in joint order: the stale steps it had not answered."""
+
+    def line(self) -> str:
+        """The tally line, e.g. ``lockstep: 600 steps to sim time 6.000 s, 0 stale (shoulder 0, elbow 0)``."""
+        missed = ", ".join(f"{joint} {count}" for joint, count in self.missed.items())
+        return (f"lockstep: {self.steps} steps to sim time {self.sim_time_s:.3f} s, {self.stale} stale "
+                f"({missed})")
+
+
+def parse_tally(text: str) -> Tally | None:
+    """The first tally line (:meth:`Tally.line`, after any prefix) in ``text`` (a log); None if there is none.
+
+    Raises:
+        ValueError: a line starts as a tally (``lockstep: N steps to sim time ``) but is not one.
+    """
+    for row in text.splitlines():
+        head = _TALLY_HEAD.search(row)
+        if head is None:
+            continue
+        found = _TALLY.fullmatch(row, head.start())
+        pairs = [_MISSED.fullmatch(p) for p in found[4].split(", ") if found[4]] if found else [None]
+        missed = {m[1]: int(m[2]) for m in pairs if m is not None}
+        if found is None or len(missed) != len(pairs):
+            raise ValueError(f"malformed lockstep tally line: {row!r}")
+        return Tally(int(found[1]), float(found[2]), int(found[3]), missed)
+    return None
 
 
 class StepGate:
@@ -77,6 +124,10 @@ class StepGate:
         for joint in missing:
             self.missed[joint] += 1
         return missing
+
+    def tally(self, sim_ns: int) -> Tally:
+        """The run's count so far, at sim time ``sim_ns`` [ns] (the latest step's)."""
+        return Tally(self.steps, sim_ns * 1e-9, self.stale_steps, dict(self.missed))
 
 
 class TargetPairing:

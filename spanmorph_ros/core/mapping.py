@@ -9,7 +9,9 @@ With x the span in % of the maximum semi-span:
   scales X_max = 700 mm (straight-wing reach) and Y_max = 160 mm (a1 - a2 + a3).
 
 Spans outside the operating domain (default 25-75 %) raise :class:`SpanDomainError` or,
-with ``out_of_domain = "clamp"``, saturate to it with ``clamped`` set. The domain must lie
+with ``out_of_domain = "clamp"``, saturate to it with ``clamped`` set; :func:`domain_span` is
+that check alone (span_command's setpoints). The mapping runs no IK: :func:`span_to_joints`
+chains it to :func:`~spanmorph_ros.core.kinematics.inverse` for ``spanmorph map`` only. The domain must lie
 within the hard bounds 14.5-79.0 % (general-IK feasibility at Y_max = 160 mm; eq 18 reaches
 0 at 79.0 %). Worked example: 50 % -> y = 83.865 %, theta3 = 85.383 deg,
 (x3, y3) = (350.000, 134.185) mm. The hot path uses scalar :mod:`math` only.
@@ -22,6 +24,9 @@ from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param
 from spanmorph_ros.core.kinematics import IkSolution, KinematicsParams, inverse
+
+__all__ = ["MappingParams", "SpanDomainError", "TipTarget", "chord_pct", "domain_span", "hand_angle",
+           "span_from_x3", "span_to_joints", "span_to_mode_tip", "span_to_tip"]
 
 
 class SpanDomainError(ValueError):
@@ -91,10 +96,11 @@ def hand_angle(span_pct: float, params: MappingParams) -> float:
     return params.eq19_amplitude * math.sin(params.eq19_omega * span_pct + params.eq19_phase)
 
 
-def span_to_tip(span_pct: float, params: MappingParams, *, limit_theta3: bool = False) -> TipTarget:
-    """Tip target for a span command [% of max span].
+def domain_span(span_pct: float, params: MappingParams) -> float:
+    """The span [% of max span] the mapping maps for a command ``span_pct`` [%]: the domain check alone.
 
-    ``limit_theta3`` caps theta3 at ``params.theta3_max`` (used by the linked IK modes).
+    ``span_pct`` itself inside the operating domain; outside it, the nearest edge with policy
+    ``clamp`` (a result that differs from ``span_pct`` tells the saturation).
 
     Raises:
         SpanDomainError: ``span_pct`` is NaN or infinite, or outside the domain with
@@ -103,7 +109,18 @@ def span_to_tip(span_pct: float, params: MappingParams, *, limit_theta3: bool = 
     lo, hi = params.domain_lo, params.domain_hi
     if not math.isfinite(span_pct) or (params.out_of_domain == "error" and not lo <= span_pct <= hi):
         raise SpanDomainError(span_pct, lo, hi)
-    x = min(max(span_pct, lo), hi)
+    return min(max(span_pct, lo), hi)
+
+
+def span_to_tip(span_pct: float, params: MappingParams, *, limit_theta3: bool = False) -> TipTarget:
+    """Tip target for a span command [% of max span].
+
+    ``limit_theta3`` caps theta3 at ``params.theta3_max`` (used by the linked IK modes).
+
+    Raises:
+        SpanDomainError: see :func:`domain_span`.
+    """
+    x = domain_span(span_pct, params)
     theta3 = hand_angle(x, params)
     theta3_limited = limit_theta3 and theta3 > params.theta3_max
     return TipTarget(
@@ -116,6 +133,15 @@ def span_to_tip(span_pct: float, params: MappingParams, *, limit_theta3: bool = 
     )
 
 
+def span_to_mode_tip(span_pct: float, params: MappingParams, ik_mode: str) -> TipTarget:
+    """Tip target for a span command [%] as IK mode ``ik_mode`` takes it: theta3 capped in the linked modes.
+
+    Raises:
+        SpanDomainError: see :func:`domain_span`.
+    """
+    return span_to_tip(span_pct, params, limit_theta3=ik_mode != "general_3r")
+
+
 def span_from_x3(x3: float, params: MappingParams) -> float:
     """Measured span [% of max span] from the tip position x3 [m] (inverse of the x scale)."""
     return x3 / params.x_max * 100.0
@@ -123,11 +149,11 @@ def span_from_x3(x3: float, params: MappingParams) -> float:
 
 def span_to_joints(span_pct: float, mapping: MappingParams,
                    kinematics: KinematicsParams) -> tuple[TipTarget, IkSolution]:
-    """Span command [%] -> tip target -> joint angles, capping theta3 in the linked IK modes.
+    """Span command [%] -> tip target (:func:`span_to_mode_tip`) -> joint angles (``spanmorph map``).
 
     Raises:
-        SpanDomainError: see :func:`span_to_tip`.
+        SpanDomainError: see :func:`domain_span`.
         spanmorph_ros.core.kinematics.UnreachableError: see :func:`~spanmorph_ros.core.kinematics.inverse`.
     """
-    target = span_to_tip(span_pct, mapping, limit_theta3=kinematics.ik_mode != "general_3r")
+    target = span_to_mode_tip(span_pct, mapping, kinematics.ik_mode)
     return target, inverse(target.x3, target.y3, target.theta3, kinematics)

@@ -6,7 +6,8 @@ Modelled on ros-controls ``control_toolbox::Pid``; one instance per actuated joi
     v = u_center + u_ff + P + I + D       unsaturated command [V]
     u = clamp(v, u_min, u_max)            returned command [V]
 
-with ``P = kp e``, ``D = -s kd dy_f/dt`` (y_f the filtered measurement) and ``I`` the stored
+with ``u_center`` the valve centre (the rig-wide ``dac.valve_centre``, given to :class:`Pid`; not
+a gain), ``P = kp e``, ``D = -s kd dy_f/dt`` (y_f the filtered measurement) and ``I`` the stored
 integral *term* [V]:
 
 * **Derivative on the measurement**, not the error, so a setpoint step gives no D kick. The
@@ -40,6 +41,9 @@ import math
 from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, build, param, to_flat, unflatten
+from spanmorph_ros.core.dac import VALVE_CENTRE
+
+__all__ = ["ANTIWINDUP", "POLARITY", "Pid", "PidParams", "PidState", "PidTimeStepError", "check_centre"]
 
 ANTIWINDUP = ("back_calculation", "conditional_integration", "none")
 """Names of the anti-windup strategies (``PidParams.antiwindup``)."""
@@ -62,7 +66,8 @@ class PidTimeStepError(ValueError):
 class PidParams:
     """Gains, limits and anti-windup of one joint controller (YAML section ``controller``).
 
-    Defaults are placeholders [A] (the paper gives no controller gains); tune per rig.
+    Defaults are placeholders [A] (the paper gives no controller gains); tune per rig. The centre
+    the output is taken about is not one of them: it is the rig's valve centre (:class:`Pid`).
     """
 
     kp: float = param(10.0, "proportional gain", unit="V/rad", lo=0.0, hi=1000.0)
@@ -70,8 +75,6 @@ class PidParams:
     kd: float = param(0.0, "derivative gain, on the measurement", unit="V s/rad", lo=0.0, hi=100.0)
     tau_d: float = param(0.02, "time constant of the derivative's first-order filter (0: unfiltered)",
                          unit="s", lo=0.0, hi=10.0)
-    u_center: float = param(5.0, "valve centre (neutral) command, added to the output", unit="V",
-                            lo=0.0, hi=10.0)
     u_min: float = param(3.0, "lower output saturation", unit="V", lo=0.0, hi=10.0)
     u_max: float = param(7.0, "upper output saturation", unit="V", lo=0.0, hi=10.0)
     i_max: float = param(5.0, "bound on the magnitude of the integral term", unit="V", lo=0.0, hi=10.0)
@@ -81,12 +84,20 @@ class PidParams:
                           "above measurement)", choices=POLARITY)
 
     def validate(self) -> None:
-        """Check the orderings per-field ranges cannot express: u_min < u_max, u_center inside."""
+        """Check the ordering per-field ranges cannot express: u_min < u_max."""
         if not self.u_min < self.u_max:
             raise ConfigError("u_min", f"must be below u_max = {self.u_max:g} V, got {self.u_min:g} V")
-        if not self.u_min <= self.u_center <= self.u_max:
-            raise ConfigError("u_center", f"must lie in [u_min, u_max] = [{self.u_min:g}, {self.u_max:g}] V,"
-                              f" got {self.u_center:g} V")
+
+
+def check_centre(u_center: float, u_min: float, u_max: float) -> None:
+    """Check that the valve centre ``u_center`` [V] lies in the output range [``u_min``, ``u_max``] [V].
+
+    Raises:
+        ConfigError: key ``u_center``, naming the range.
+    """
+    if not u_min <= u_center <= u_max:
+        raise ConfigError("u_center", f"the valve centre {u_center:g} V (dac.valve_centre) must lie in "
+                          f"[u_min, u_max] = [{u_min:g}, {u_max:g}] V")
 
 
 @dataclass(frozen=True)
@@ -121,15 +132,17 @@ class Pid:
         "_fault_count", "_last_fault",
     )
 
-    def __init__(self, params: PidParams) -> None:
-        """Create a controller in the reset state (output ``u_center``).
+    def __init__(self, params: PidParams, u_center: float = VALVE_CENTRE) -> None:
+        """Create a controller in the reset state (output ``u_center``, the valve centre [V]).
 
         Raises:
-            ConfigError: ``params`` violates a range of :class:`PidParams`.
+            ConfigError: ``params`` violates a range of :class:`PidParams`, or ``u_center`` is
+                outside [u_min, u_max].
         """
         self._fault_count = 0
         self._last_fault: str | None = None
         self._i = 0.0
+        self._u_center = u_center
         self.set_params(params)
         self.reset()
 
@@ -138,22 +151,30 @@ class Pid:
         """The parameters in use."""
         return self._params
 
-    def set_params(self, params: PidParams) -> None:
-        """Retune without resetting; the stored integral term makes this bumpless.
+    @property
+    def u_center(self) -> float:
+        """The valve centre the output is taken about [V]."""
+        return self._u_center
+
+    def set_params(self, params: PidParams, u_center: float | None = None) -> None:
+        """Retune (and move the centre to ``u_center`` [V], if given) without resetting; bumpless.
 
         The integral term is clamped to the new ``i_max`` at once; new output limits apply
         from the next :meth:`update`.
 
         Raises:
-            ConfigError: ``params`` violates a range of :class:`PidParams` (nothing is changed).
+            ConfigError: ``params`` violates a range of :class:`PidParams`, or the centre is outside
+                [u_min, u_max] (nothing is changed).
         """
         params = build(PidParams, unflatten(to_flat(params)))
+        centre = self._u_center if u_center is None else u_center
+        check_centre(centre, params.u_min, params.u_max)
         self._params = params
         self._kp = params.kp
         self._ki = params.ki
         self._kd = params.kd
         self._tau_d = params.tau_d
-        self._u_center = params.u_center
+        self._u_center = centre
         self._u_min = params.u_min
         self._u_max = params.u_max
         self._i_max = params.i_max

@@ -28,6 +28,9 @@ from pathlib import Path
 
 from spanmorph_ros.core.config import ConfigError, param
 
+__all__ = ["PROFILE_KINDS", "ProfileError", "ProfileParams", "RateLimiter", "RateLimits", "SpanProfile",
+           "SpanTable", "make_profile", "read_table", "resolve_csv"]
+
 PROFILE_KINDS = ("hold", "step", "ramp", "sine", "csv")
 """Names of the built-in span profiles."""
 

@@ -26,6 +26,15 @@ from typing import ClassVar
 
 from spanmorph_ros.core.config import ConfigError, param
 
+__all__ = ["BITS_PER_BYTE", "CRC_INIT", "CRC_SIZE", "DELIMITER", "HEADER_SIZE", "LINK_LOAD_LIMIT",
+           "MAX_ENCODED", "MAX_FRAME", "MAX_JOINTS", "MAX_MUSCLES", "MAX_PAYLOAD", "PROTOCOL_VERSION", "Ack",
+           "BadLengthError", "BoardMessage", "CobsError", "Configure", "CrcError", "Decoded", "DecoderStats",
+           "Direction", "EncodeError", "FieldRangeError", "FieldTypeError", "ForeignVersion", "Frame",
+           "FrameDecoder", "FrameError", "FrameTooLongError", "Heartbeat", "Hello", "HelloAck", "HostMessage",
+           "LinkParams", "Message", "MsgType", "Nack", "NackCode", "ProtocolError", "Sample", "SetValves",
+           "Status", "StatusFlag", "UnknownTypeError", "cobs_decode", "cobs_encode", "crc16_ccitt", "decode",
+           "direction_of", "encode", "max_sample_rate", "sample_frame_size", "type_name", "unwrap"]
+
 PROTOCOL_VERSION = (1, 0)
 """(major, minor) spoken by this codec. Majors must match; minors may differ."""
 
@@ -168,11 +177,12 @@ class BadLengthError(FrameError):
 
     def __init__(self, type_id: int, seq: int, length: int, layout: str) -> None:
         self.type_id, self.seq, self.length = type_id, seq, length
-        super().__init__(f"{_type_name(type_id)} (seq {seq}): payload of {length} bytes, "
+        super().__init__(f"{type_name(type_id)} (seq {seq}): payload of {length} bytes, "
                          f"expected {layout}")
 
 
-def _type_name(type_id: int) -> str:
+def type_name(type_id: int) -> str:
+    """The name of message type ``type_id`` (``MsgType``), or ``type 0x..`` for an unknown one."""
     try:
         return MsgType(type_id).name
     except ValueError:

@@ -39,9 +39,9 @@ from scipy.optimize import least_squares
 from spanmorph_ros.core.config import param
 
 __all__ = ["MIN_SAMPLES", "Band", "Dataset", "FitError", "FitOptions", "FrequencyPoint",
-           "InsufficientDataError", "Model", "NyquistError", "SineFit", "SysidError", "TimeFit", "Validation", "check_sampling",
-           "fit_frequency_response", "fit_sine", "fit_time_domain", "frequency_point", "simulate", "srivc",
-           "validate", "wrap_phase"]
+           "InsufficientDataError", "Model", "NyquistError", "SineFit", "SysidError", "TimeFit", "Validation",
+           "check_sampling", "fit_frequency_response", "fit_sine", "fit_time_domain", "frequency_point",
+           "simulate", "srivc", "validate", "wrap_phase"]
 
 MIN_SAMPLES = 8
 """Fewest samples a window may hold for any fit (4 sine-fit coefficients, with a margin)."""

@@ -22,6 +22,10 @@ from spanmorph_ros.core.config import ConfigError, Spec, check_value, parse_valu
 from spanmorph_ros.graph.parameters import NODE_PARAMETERS, check_files, check_set
 from spanmorph_ros.ros.dds import DEFAULT_DISCOVERY, DISCOVERY_ENV, DISCOVERY_RANGES
 
+__all__ = ["BACKENDS", "BAG_DIR", "DEFAULT_RATE", "RECORDER", "Argument", "Graph", "GraphError",
+           "GraphValues", "Kind", "NodeSpec", "Override", "arguments", "build_graph", "parameter_values",
+           "parse_launch", "parse_overrides", "rig_graph"]
+
 BACKENDS = tuple(BACKEND_MODULES)
 RECORDER = "recorder"
 """Module and node name of the recorder, which runs only with ``record``."""

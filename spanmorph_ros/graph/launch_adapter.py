@@ -22,6 +22,8 @@ from spanmorph_ros.graph.description import (
 )
 from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
+__all__ = ["LIST_FORMAT", "NodeExited", "launch_arguments", "launch_nodes", "on_node_exit"]
+
 LIST_FORMAT = " (a space-separated list, shell-quoted as needed)"
 """Appended to the description of the launch arguments that take several values."""
 

@@ -56,6 +56,10 @@ if TYPE_CHECKING:
 
     from spanmorph_ros.graph.description import NodeSpec
 
+__all__ = ["BACKEND_PARAMETERS", "BUILTINS", "FIXED", "NODE_PARAMETERS", "QOS_OVERRIDES", "Group",
+           "NodeParameters", "Param", "check_files", "check_overrides", "check_set", "closest", "node_params",
+           "reaches", "rig_names"]
+
 
 @dataclass(frozen=True)
 class Param:
@@ -145,7 +149,7 @@ _BACKEND = Param("backend", str, Spec("the rig behind the driver: sim (simulated
                                       "board) (read-only)", choices=tuple(BACKENDS)), "sim")
 
 BACKEND_PARAMETERS: dict[str, dict[str, Group]] = {
-    "sim": {"plant": Group("spanmorph_ros.core.plant.rig:PlantParams", "plant."),
+    "sim": {"plant": Group("spanmorph_ros.core.plant.rig:PlantModelParams", "plant."), "dac": _DAC,
             "sim": Group("spanmorph_ros.backends.sim:SimParams", "sim.")},
     "serial": {"serial": Group("spanmorph_ros.backends.serial:SerialParams", "serial."), "dac": _DAC},
 }

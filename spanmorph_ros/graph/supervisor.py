@@ -25,6 +25,8 @@ from spanmorph_ros.config_files import PACKAGE
 from spanmorph_ros.graph.description import NodeSpec, parameter_values
 from spanmorph_ros.ros.dds import DEFAULT_DISCOVERY, DISCOVERY_ENV
 
+__all__ = ["STACK_DUMP_WAIT", "Child", "Supervisor", "executable", "node_argv", "ros_env", "write_overlay"]
+
 STACK_DUMP_WAIT = 0.2
 """Time a node that did not stop gets to print its stacks (SIGUSR1) before it is SIGKILLed [s]."""
 

@@ -3,11 +3,13 @@
 :class:`Board` is the firmware's logic (``docs/serial_protocol.md``) without I/O or a clock of its
 own: received bytes and the time go in, whole wire frames come out. Once per sample period it steps
 the :class:`~spanmorph_ros.core.plant.rig.Rig` by the period, with the DAC counts of the last
-accepted SET_VALVES held (counts -> volts with each joint's plant DAC, ``plant.<joint>.valve.dac``),
-and streams the ADC counts as SAMPLEs (board-clock microseconds, ``sample_seq``) while a session is
-open. It answers HELLO, CONFIGURE and bad frames as §4-§7 say, runs the watchdog of §6 and sends
-STATUS on every flag change and at least once per second. The plant runs whether or not a host
-is connected (it is the physics), with centred valves while the board is unpowered.
+accepted SET_VALVES held (applied as they are, :meth:`~spanmorph_ros.core.plant.rig.Rig.step_codes`,
+with the rig's DAC: the rig-wide ``dac`` section; its ``valve_centre``'s code is the board's centre
+count, sent in HELLO_ACK), and streams the ADC counts as SAMPLEs (board-clock microseconds,
+``sample_seq``) while a session is open. It answers HELLO, CONFIGURE and bad frames as §4-§7 say,
+runs the watchdog of §6 and sends STATUS on every flag change and at least once per second. The
+plant runs whether or not a host is connected (it is the physics), with centred valves while the
+board is unpowered.
 
 :class:`Emulator` puts a Board on a pty (:func:`os.openpty`, slave in raw mode; optionally a stable
 symlink to it) and runs it in one thread on the monotonic clock, in real time. Faults:
@@ -39,7 +41,6 @@ from pathlib import Path
 from typing import Any
 
 from spanmorph_ros.core.config import ConfigError, build, param
-from spanmorph_ros.core.dac import Dac
 from spanmorph_ros.core.plant.rig import PlantError, RawSample, Rig
 from spanmorph_ros.core.protocol import (
     DELIMITER,
@@ -68,7 +69,11 @@ from spanmorph_ros.core.protocol import (
     UnknownTypeError,
     direction_of,
     encode,
+    type_name,
 )
+
+__all__ = ["DEFAULTS", "GARBAGE_BURST", "LATE_LIMIT", "RX_LOG", "RX_REPORT", "STATUS_PERIOD", "Board",
+           "BoardParams", "BoardState", "Emulator", "Event", "FaultParams", "Line", "tty_baud"]
 
 DEFAULTS = LinkParams()
 """The configuration a board boots with and restores on HELLO (100 Hz, 200 ms; spec §4)."""
@@ -242,9 +247,7 @@ class Board:
         if len(rig.joint_names) > MAX_JOINTS:
             raise ConfigError("joints", f"at most {MAX_JOINTS} valves, got {len(rig.joint_names)}")
         self.adc_bits = sensors.pot.adc_bits
-        valves = [getattr(rig.params, j).valve for j in rig.joint_names]
-        self._dacs = [Dac(v.dac) for v in valves]
-        self.centre_counts = tuple(d.code(v.u_centre) for d, v in zip(self._dacs, valves, strict=True))
+        self.centre_counts = (rig.dac.centre[1],) * len(rig.joint_names)
         self.tx: deque[list[Any]] = deque()
         """Frames waiting for the UART: ``[bytes not yet written, sample_seq or None, in transit]``."""
         self.tx_bytes = 0
@@ -373,7 +376,7 @@ class Board:
 
     def _nack(self, now: float, type_id: int, seq: int, code: NackCode) -> None:
         self._send(now, Nack(type_id, seq, code))
-        self._emit("nack", {"type": _type_name(type_id), "seq": seq, "code": code.name})
+        self._emit("nack", {"type": type_name(type_id), "seq": seq, "code": code.name})
 
     # --- timers ---------------------------------------------------------------------------------
 
@@ -436,9 +439,8 @@ class Board:
     def _sample(self, t: float) -> None:
         """Step the plant one period to ``t`` with the held counts; stream its sample in a session."""
         if self._plant_fault is None:
-            volts = [dac.volts(c) for dac, c in zip(self._dacs, self.counts, strict=True)]
             try:
-                self._last_raw = self.rig.step(*volts, dt=self._period)
+                self._last_raw = self.rig.step_codes(*self.counts, dt=self._period)
             except PlantError as exc:
                 self._plant_fault = str(exc)
                 self._emit("plant_fault", {"message": self._plant_fault})
@@ -496,16 +498,9 @@ class Board:
                           self.rig.true_angles())
 
 
-def _type_name(type_id: int) -> str:
-    try:
-        return MsgType(type_id).name
-    except ValueError:
-        return f"0x{type_id:02x}"
-
-
 def _describe(seq: int, msg: Message | ForeignVersion, centre: tuple[int, ...]) -> dict[str, Any]:
     """The ``rx`` event fields of one valid host frame."""
-    name = _type_name(msg.type_id if isinstance(msg, ForeignVersion) else msg.TYPE)
+    name = type_name(msg.type_id if isinstance(msg, ForeignVersion) else msg.TYPE)
     counts = list(msg.counts) if isinstance(msg, SetValves) else None
     return {"type": name, "seq": seq, "counts": counts, "centre": counts == list(centre)}
 

@@ -10,8 +10,7 @@ the target's stamp) in the mode ``geometry.ik_mode``. An unreachable target is h
   is none yet) and ``/diagnostics`` shows ERROR.
 
 A target that is not finite counts as unreachable under ``hold``; under ``clamp`` nothing is
-published for it (ERROR).
-``geometry.unreachable`` is not used by this node: the policy decides.
+published for it (ERROR). This is the one place the IK runs: avian_mapping maps span -> tip only.
 
 FK (while ``/wing/measured`` has a reader): each JointState on ``/joints/state`` (by joint name;
 without a ``wrist`` entry the linked modes take wrist = elbow) gives the measured tip pose and span
@@ -24,7 +23,6 @@ Parameters: ``unreachable_policy``, ``geometry.*`` (:class:`KinematicsParams`), 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -48,6 +46,8 @@ from spanmorph_ros.ros.topics import (
     WING_MEASURED,
     WING_TARGET,
 )
+
+__all__ = ["InverseKinematics", "InverseKinematicsParams", "main"]
 
 
 @dataclass(frozen=True)
@@ -76,11 +76,10 @@ class InverseKinematics(Node):
 
     def _on_target(self, msg: WingTarget) -> None:
         policy = self._params.value.unreachable_policy
-        geometry = dataclasses.replace(self._geometry.value,
-                                       unreachable="clamp" if policy == "clamp" else "error")
+        geometry = self._geometry.value
         values = {"x3_m": msg.x3, "y3_m": msg.y3, "theta3_rad": msg.theta3, "ik_mode": geometry.ik_mode}
         try:
-            solution = inverse(msg.x3, msg.y3, msg.theta3, geometry)
+            solution = inverse(msg.x3, msg.y3, msg.theta3, geometry, clamp=policy == "clamp")
         except UnreachableError as exc:
             held = self._last_good if policy == "hold" else None
             action = "holding the last good joint target" if held is not None else "nothing published"

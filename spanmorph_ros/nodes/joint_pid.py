@@ -2,11 +2,14 @@
 
 One process per active joint (parameter ``joint``, read-only). Every /joints/state message runs
 one :class:`~spanmorph_ros.core.pid.Pid` step with dt taken from consecutive state stamps (so it
-runs on sim time and on bag replay alike) and publishes the valve command (volts and DAC code)
-and the controller's PidState, stamped with the feedback's stamp.
+runs on sim time and on bag replay alike) and publishes the valve command and the controller's
+PidState, stamped with the feedback's stamp. The node is the one place a command is quantised:
+the PID's output, clipped to the DAC span, is ``volts`` and its DAC code (the rig-wide ``dac``
+section) ``dac_counts``, which the valve_driver applies as it is (its output is within half a DAC
+step of ``volts``). The PID's centre is the rig-wide ``dac.valve_centre``.
 
 Watchdog (:class:`~spanmorph_ros.core.freshness.Freshness`): the valve is centred
-(``pid.u_center``) whenever the latest *usable* feedback or target is older than
+(``dac.valve_centre``, quantised) whenever the latest *usable* feedback or target is older than
 ``watchdog_timeout``; the PID is reset (no stale integral on recovery) and an ERROR diagnostic
 raised; control and OK return with fresh data. Before the first feedback and target the valve is
 centred too, with a WARN. The ages and the check timer (``watchdog_rate``) are on the steady clock
@@ -47,19 +50,21 @@ from typing import Any
 
 import rclpy
 from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import PidState, ValveCommand
 
-from spanmorph_ros.core.config import param
+from spanmorph_ros.core.config import ConfigError, param
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.core.kinematics import ANGLE_TOL, KinematicsParams
 from spanmorph_ros.core.lockstep import TargetPairing
-from spanmorph_ros.core.pid import Pid, PidParams
+from spanmorph_ros.core.pid import Pid, PidParams, check_centre
 from spanmorph_ros.ros.convert import JointLookupError, MalformedJointState, joint_position, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_choice, declare_lockstep
@@ -71,6 +76,8 @@ from spanmorph_ros.ros.topics import (
     PUBLISH_DEPTH,
     VALVE_COMMAND,
 )
+
+__all__ = ["ISSUE_HOLD", "STATUS", "JointPid", "WatchdogParams", "main"]
 
 STATUS = "control"
 """Name of this node's diagnostic status (shown as ``<node name>: control``)."""
@@ -93,8 +100,14 @@ class JointPid(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("joint_pid", **kwargs)
         self.joint = declare_choice(self, "joint", "", ACTIVE_JOINTS, "the joint this controller drives")
-        self._pid = Pid(bind(self, PidParams, "pid.", self._retune).value)
+        pid = bind(self, PidParams, "pid.", self._retune).value
         self._dac = Dac(bind(self, DacParams, "dac.", self._set_dac).value)
+        try:
+            self._pid = Pid(pid, self._dac.params.valve_centre)
+        except ConfigError as exc:
+            raise ConfigError("dac.valve_centre", exc.problem,
+                              f"parameters of node {self.get_name()}") from None
+        self.add_on_set_parameters_callback(self._check_centre)
         self._watchdog = bind(self, WatchdogParams, "watchdog_", self._set_watchdog).value
         self._limits = self._joint_limits(bind(self, KinematicsParams, "geometry.", self._set_geometry).value)
         self._health = Health(self, hardware_id=self.joint)
@@ -126,6 +139,18 @@ class JointPid(Node):
 
     def _set_dac(self, params: DacParams) -> None:
         self._dac = Dac(params)
+        self._pid.set_params(self._pid.params, params.valve_centre)
+
+    def _check_centre(self, params: list[Parameter]) -> SetParametersResult:
+        """Refuse a change that leaves ``dac.valve_centre`` outside [``pid.u_min``, ``pid.u_max``]."""
+        new = {p.name: p.value for p in params}
+        pid = self._pid.params
+        try:
+            check_centre(new.get("dac.valve_centre", self._dac.params.valve_centre),
+                         new.get("pid.u_min", pid.u_min), new.get("pid.u_max", pid.u_max))
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=f"{exc.key}: {exc.problem}")
+        return SetParametersResult(successful=True)
 
     def _watchdog_timer(self, rate: float) -> Any:
         return self.create_timer(1.0 / rate, self._check_inputs, clock=self._steady)
@@ -267,7 +292,7 @@ class JointPid(Node):
             self._pid.reset()
             self._prev_stamp = None
             self._safe = True
-        self._publish_command(self._pid.params.u_center, feedback_stamp)
+        self._publish_command(self._pid.u_center, feedback_stamp)
         self._report(level, "valve centred: " + "; ".join(problems))
         return True
 
@@ -278,8 +303,10 @@ class JointPid(Node):
         return self._steady.now().nanoseconds
 
     def _publish_command(self, volts: float, answers: Time | None = None) -> None:
-        """Send ``volts``; stamped with the feedback it ``answers`` in lockstep, else with the node clock."""
-        msg = ValveCommand(valve=self.joint, volts=volts, dac_counts=self._dac.code(volts))
+        """Send ``volts`` [V] (clipped to the DAC span) with its DAC code (quantised here, once); stamped
+        with the feedback it ``answers`` in lockstep, else with the node clock."""
+        out, code = self._dac.encode(volts)
+        msg = ValveCommand(valve=self.joint, volts=out, dac_counts=code)
         lockstep = self._lockstep and answers is not None
         msg.header.stamp = answers if lockstep else self.get_clock().now().to_msg()
         self._command_pub.publish(msg)
@@ -312,7 +339,7 @@ class JointPid(Node):
     def shutdown(self) -> None:
         """Send the valve to its centre if the ROS context is still up (called by the runner)."""
         if rclpy.ok(context=self.context):
-            self._publish_command(self._pid.params.u_center)
+            self._publish_command(self._pid.u_center)
             self._command_pub.wait_for_all_acked(Duration(seconds=0.5))
 
 

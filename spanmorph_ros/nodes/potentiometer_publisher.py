@@ -46,6 +46,8 @@ from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import JOINTS_STATE, PUBLISH_DEPTH, RIG_RAW
 
+__all__ = ["STATUS", "MonitorParams", "PotentiometerPublisher", "main"]
+
 STATUS = "potentiometers"
 """Name of this node's diagnostic status (shown as ``<node name>: potentiometers``)."""
 

@@ -49,6 +49,8 @@ from spanmorph_ros.ros.diagnostics import ERROR, OK, Health
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
 
+__all__ = ["BATCH", "STATUS", "Recorder", "default_output", "main", "run_recorder"]
+
 BATCH = 64
 """A message callback also takes up to this many more queued messages of its topic: the
 executor's per-callback cost is several times the cost of writing one message."""

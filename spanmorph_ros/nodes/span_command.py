@@ -35,13 +35,15 @@ from std_msgs.msg import Float64
 
 from spanmorph_ros.config_files import config_dir
 from spanmorph_ros.core.config import ConfigError, build, param, to_flat, unflatten
-from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, span_to_tip
+from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, domain_span
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, SpanProfile, make_profile
 from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import PUBLISH_DEPTH, RIG_RAW, SPAN_COMMAND, SPAN_SETPOINT
+
+__all__ = ["PROFILE_PREFIX", "SpanCommand", "SpanCommandParams", "main"]
 
 PROFILE_PREFIX = "profile."
 
@@ -122,20 +124,20 @@ class SpanCommand(Node):
     def _on_setpoint(self, msg: Float64) -> None:
         kind = self._profile.params.kind
         try:
-            target = span_to_tip(msg.data, self._mapping.value)
+            hold = domain_span(msg.data, self._mapping.value)
         except SpanDomainError as exc:
             self.get_logger().error(f"setpoint refused: {exc}; keeping the {kind} profile")
             self._health.set("setpoint", ERROR, f"refused: {exc}", {"refused_pct": msg.data, "profile": kind})
             return
         result = self.set_parameters_atomically([Parameter(PROFILE_PREFIX + "kind", value="hold"),
-                                                 Parameter(PROFILE_PREFIX + "offset", value=target.span_pct)])
+                                                 Parameter(PROFILE_PREFIX + "offset", value=hold)])
         if not result.successful:
             self.get_logger().error(f"setpoint {msg.data:g} % refused: {result.reason}")
             self._health.set("setpoint", ERROR, f"refused: {result.reason}", {"refused_pct": msg.data})
-        elif target.clamped:
-            self.get_logger().warning(f"setpoint {msg.data:g} % saturated to {target.span_pct:g} %")
+        elif hold != msg.data:
+            self.get_logger().warning(f"setpoint {msg.data:g} % saturated to {hold:g} %")
             self._health.set("setpoint", WARN, f"setpoint {msg.data:g} % saturated to the domain",
-                             {"requested_pct": msg.data, "hold_pct": target.span_pct})
+                             {"requested_pct": msg.data, "hold_pct": hold})
 
     def _on_sample(self, msg: RawSample) -> None:
         """Lockstep: one tick per plant sample, at its stamp; a repeated stamp repeats the command."""

@@ -1,9 +1,13 @@
 """valve_driver: /valve/<joint>/command in; /rig/raw, /rig/pressure/<muscle> (and /clock) out.
 
 The node adapts a backend (:mod:`spanmorph_ros.backends`; parameter ``backend``, read-only) to
-ROS. Every valid ValveCommand is held until the next one. Refused, with a WARN, and the valve keeps
-its last good command: ``volts`` NaN, infinite or outside 0-10 V, and a ``valve`` field that is not
-the topic's valve (another valve's name, or empty: a command applies only to the valve it names).
+ROS. Every valid ValveCommand is held until the next one, and the valve gets exactly its
+``dac_counts`` (the board receives that code; the simulated plant applies it without rounding
+again). Refused, with a WARN, and the valve keeps its last good command: ``volts`` NaN, infinite or
+outside 0-10 V, ``dac_counts`` outside the DAC's range or more than half a DAC step from ``volts``
+(the DAC is the rig-wide ``dac`` section, which both backends declare), and a ``valve`` field that
+is not the topic's valve (another valve's name, or empty: a command applies only to the valve it
+names).
 Every sample becomes one spanmorph_msgs/RawSample on /rig/raw (ADC counts, ``mcu_time_us`` the
 device clock, ``seq`` its sample counter) and one sensor_msgs/FluidPressure per muscle on
 /rig/pressure/<muscle> (absolute Pa, decoded from the counts with ``calibration.pressure.*`` as
@@ -28,7 +32,8 @@ the last step): the nodes take their timing from the stamps, and each /clock wak
 every ``END_CLOCK_PERIOD`` of wall time (as a paused Gazebo's does), so an observer that subscribes
 late (bringup's ``--duration`` watch) still learns that the run has ended.
 
-Safety: a valve whose last valid command is older than ``command_timeout`` is centred (5 V)
+Safety: a valve whose last valid command is older than ``command_timeout`` is centred (the code of
+``dac.valve_centre``)
 with an ERROR diagnostic (published at once), and recovers with the next valid command (refused
 commands do not count); before its first command a valve holds its initial (centre) command, with
 a WARN. Command ages and the check (every sample period) are on the steady clock whatever
@@ -77,6 +82,9 @@ from spanmorph_ros.ros.params import bind, declare_choice
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, RIG_PRESSURE, RIG_RAW, VALVE_COMMAND
 
+__all__ = ["END_CLOCK_PERIOD", "HANDSHAKE_PERIOD", "MAX_CATCH_UP", "REFRESH_PERIOD", "SLOW_FRACTION", "U32",
+           "VALVE_STATES", "ClockParams", "DriverParams", "ValveDriver", "main"]
+
 T = TypeVar("T")
 
 STATUS_BACKEND, STATUS_SAMPLING, STATUS_VALVES = "backend", "sampling", "valves"
@@ -104,7 +112,8 @@ class DriverParams:
     sample_rate: int = param(100, "sensor sample rate: the simulation's sample period, the rate asked of "
                              "the board (read-only)", unit="Hz", lo=1, hi=1000)
     command_timeout: float = param(0.1, "age of a valve's last valid command beyond which the valve is "
-                                   "centred (5 V), on the steady clock", unit="s", lo=0.001, hi=10.0)
+                                   "centred (dac.valve_centre), on the steady clock", unit="s", lo=0.001,
+                                   hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -277,7 +286,7 @@ class ValveDriver(Node):
             return (f"{VALVE_COMMAND.format(joint=joint)} carried a command for valve {msg.valve!r}, not "
                     f"{joint!r}: refused; the last good command is held")
         try:
-            self.backend.command(joint, msg.volts)
+            self.backend.command(joint, msg.volts, msg.dac_counts)
         except InvalidCommand as exc:
             return str(exc)
         return None
@@ -496,10 +505,7 @@ class ValveDriver(Node):
     def shutdown(self) -> None:
         """Centre every valve and close the backend (called by the runner); lockstep: print the tally."""
         if self._lockstep:
-            gate = self._gate
-            missed = ", ".join(f"{j} {n}" for j, n in gate.missed.items())
-            print(f"[valve_driver] lockstep: {gate.steps} steps to sim time {self._sim_ns * 1e-9:.3f} s, "
-                  f"{gate.stale_steps} stale ({missed})", file=sys.stderr, flush=True)
+            print(f"[valve_driver] {self._gate.tally(self._sim_ns).line()}", file=sys.stderr, flush=True)
         self.backend.centre()
         self.backend.close()
 

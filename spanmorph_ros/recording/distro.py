@@ -14,6 +14,8 @@ import os
 import re
 from importlib.metadata import PackageNotFoundError, distributions, version
 
+__all__ = ["RCLPY_MAJOR", "ros_distro"]
+
 RCLPY_MAJOR = {7: "jazzy", 9: "kilted"}
 """Major version of the ``ros-rclpy`` wheel -> distribution."""
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+__all__ = ["BagError", "BagExistsError", "BagFormatError", "BagNotFoundError", "BagOutputError",
+           "BagWriteError", "PlaybackError", "UnknownTopicError", "UnknownTypeError"]
+
 
 class BagError(Exception):
     """Base class: a bag cannot be written, read or replayed as asked."""

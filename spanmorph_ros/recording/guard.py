@@ -29,6 +29,9 @@ from spanmorph_ros.ros.topics import (
     WING_TARGET,
 )
 
+__all__ = ["CONTROL_PREFIXES", "CONTROL_TOPICS", "DRIVER_NODE", "DRIVER_TOPIC", "GRAPH_TOPICS",
+           "REPLAY_NAMESPACE", "control_names", "is_control", "published_names", "refusal"]
+
 DRIVER_NODE = "valve_driver"
 """A node of this name (any namespace) is a live rig."""
 DRIVER_TOPIC = RIG_RAW

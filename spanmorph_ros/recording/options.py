@@ -12,6 +12,9 @@ from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param
 
+__all__ = ["COMPRESSIONS", "WRITE_ERROR_POLICIES", "PlayOptions", "RecordOptions", "check_topic_name",
+           "is_hidden", "is_topic_name", "split_names"]
+
 COMPRESSIONS = ("zstd", "lz4", "none")
 WRITE_ERROR_POLICIES = ("keep_running", "exit")
 _TOPIC_NAME = re.compile(r"(~/|/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*|~")

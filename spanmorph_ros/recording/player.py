@@ -45,6 +45,9 @@ from spanmorph_ros.recording.schedule import PlaybackClock
 from spanmorph_ros.recording.terminal import Keys
 from spanmorph_ros.ros.topics import CLOCK
 
+__all__ = ["ACK_TIMEOUT", "GUARD_WAIT", "PAUSE_KEY", "UNNAMED", "PlayStats", "Player", "find_rig_drivers",
+           "rig_drivers"]
+
 PAUSE_KEY = " "
 ACK_TIMEOUT = 2.0
 """Longest wait at the end for reliable subscribers to acknowledge the last messages [s]."""

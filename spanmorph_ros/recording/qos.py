@@ -14,6 +14,8 @@ import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2.metadata import dump_qos_v9
 
+__all__ = ["playback_qos", "qos_dicts", "qos_yaml", "subscription_qos"]
+
 _UNSET = QosTime(0, 0)
 
 

@@ -28,6 +28,10 @@ from spanmorph_ros.recording.errors import BagFormatError, BagNotFoundError, Unk
 from spanmorph_ros.recording.typestore import MessageTypes, default_types
 from spanmorph_ros.recording.writer import MCAP_METADATA, METADATA
 
+__all__ = ["NO_RATE", "RATE_MIN_FRACTION", "RATE_MIN_MESSAGES", "RATE_MIN_SPAN", "RATE_RULE", "RECOVER_HINT",
+           "Bag", "BagInfo", "TopicInfo", "TopicStats", "format_info", "info", "message_rate", "one_line",
+           "resolve"]
+
 T = TypeVar("T")
 RECOVER_HINT = "run `spanmorph bag recover PATH` if a recording was killed"
 _DAMAGE = (ReaderError, McapError, yaml.YAMLError, OSError, ValueError, KeyError, IndexError, struct.error,

@@ -24,6 +24,8 @@ from spanmorph_ros.recording.scan import FileScan, scan_file
 from spanmorph_ros.recording.typestore import Schema
 from spanmorph_ros.recording.writer import BagWriter, Topic
 
+__all__ = ["RecoverReport", "default_output", "input_files", "recover"]
+
 
 @dataclass
 class RecoverReport:

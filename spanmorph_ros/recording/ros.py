@@ -14,6 +14,8 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 
 from spanmorph_ros.recording.errors import UnknownTypeError
 
+__all__ = ["from_rclpy", "message_class", "to_rclpy"]
+
 _NS = 1_000_000_000
 
 

@@ -33,6 +33,8 @@ from mcap.records import (
 )
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
+__all__ = ["FileScan", "OnMessage", "scan_file"]
+
 OnMessage = Callable[[Channel, Schema | None, Message], None]
 _FOOTER_AND_MAGIC = 1 + 8 + 20 + 8
 

@@ -8,6 +8,8 @@ All times are integers in ns (wall: :func:`time.monotonic_ns`; bag: the recorded
 
 from __future__ import annotations
 
+__all__ = ["PlaybackClock"]
+
 
 class PlaybackClock:
     """Maps bag time onto monotonic wall time at a fixed ``rate`` (> 0), with pause/resume."""

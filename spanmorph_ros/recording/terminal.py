@@ -15,6 +15,8 @@ import time
 import tty
 from typing import IO, Any
 
+__all__ = ["Keys"]
+
 
 class Keys:
     """Context manager: ``wait(seconds)`` sleeps, returning early with any keys pressed."""

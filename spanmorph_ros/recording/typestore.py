@@ -25,6 +25,9 @@ from rosbags.typesys.base import Nodetype
 from spanmorph_ros.recording.distro import ros_distro
 from spanmorph_ros.recording.errors import UnknownTypeError
 
+__all__ = ["REPO_MSG_DIR", "SPANMORPH_MSGS", "MessageTypes", "Schema", "default_types", "find_msg_file",
+           "share_dirs", "store_for"]
+
 SPANMORPH_MSGS = "spanmorph_msgs"
 REPO_MSG_DIR = Path(__file__).resolve().parents[2] / "msg_defs" / "msg"
 """spanmorph_msgs' sources in a source checkout (used when the package is not installed)."""

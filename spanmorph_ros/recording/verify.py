@@ -29,6 +29,8 @@ from spanmorph_ros.recording.reader import one_line, resolve
 from spanmorph_ros.recording.scan import FileScan, scan_file
 from spanmorph_ros.recording.writer import METADATA, METADATA_VERSION
 
+__all__ = ["Sequence", "VerifyReport", "check_file", "verify"]
+
 
 @dataclass
 class Sequence:

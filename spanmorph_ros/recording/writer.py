@@ -45,6 +45,9 @@ from spanmorph_ros.recording.qos import qos_dicts, qos_yaml
 from spanmorph_ros.recording.scan import FileScan, scan_file
 from spanmorph_ros.recording.typestore import Schema
 
+__all__ = ["LIBRARY", "MCAP_METADATA", "METADATA", "METADATA_VERSION", "P", "RESERVE", "BagWriter",
+           "FileStats", "Topic", "bag_information", "end_file"]
+
 P = ParamSpec("P")
 R = TypeVar("R")
 

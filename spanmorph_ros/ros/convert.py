@@ -12,6 +12,9 @@ from collections.abc import Sequence
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
+__all__ = ["JointLookupError", "MalformedJointState", "check_joint_state", "joint_position", "joint_state",
+           "ns_stamp", "stamp_ns"]
+
 _NS = 1_000_000_000
 
 

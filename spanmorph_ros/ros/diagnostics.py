@@ -19,6 +19,8 @@ from rclpy.node import Node
 
 from spanmorph_ros.ros.topics import DIAGNOSTICS
 
+__all__ = ["Health"]
+
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 """Diagnostic levels as ints (the message field itself is a byte)."""
 

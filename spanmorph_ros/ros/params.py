@@ -33,6 +33,9 @@ from rclpy.parameter import Parameter
 from spanmorph_ros.core.config import ConfigError, Spec, build, iter_specs, to_flat, unflatten
 from spanmorph_ros.core.lockstep import LOCKSTEP_DOC
 
+__all__ = ["ParamBinding", "as_float", "bind", "declare_choice", "declare_lockstep", "descriptor",
+           "float_type"]
+
 T = TypeVar("T")
 
 

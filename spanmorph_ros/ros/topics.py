@@ -4,6 +4,10 @@ Per-joint topics are formatted with the joint name ("shoulder", "elbow"); pressu
 the muscle name ("shoulder_A", ...). All units SI and radians (REP 103).
 """
 
+__all__ = ["CLOCK", "DIAGNOSTICS", "JOINTS_STATE", "JOINTS_TARGET", "PID_STATE", "PUBLISH_DEPTH",
+           "RIG_PRESSURE", "RIG_RAW", "SPAN_COMMAND", "SPAN_SETPOINT", "VALVE_COMMAND", "WING_MEASURED",
+           "WING_TARGET"]
+
 SPAN_SETPOINT = "/span/setpoint"  # std_msgs/Float64, % of max span, from users / CLI
 SPAN_COMMAND = "/span/command"  # spanmorph_msgs/SpanCommand, % of max span, rate-limited, fixed rate
 WING_TARGET = "/wing/target"  # spanmorph_msgs/WingTarget, tip target from eqs 18-19

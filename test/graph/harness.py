@@ -81,8 +81,11 @@ class Probe:
         self.nodes = nodes
         self.statuses: list[Status] = []
         self.publishers: list[Any] = []
+        self.diagnostics: Any = None
+        """The /diagnostics subscription (None without ``diagnostics``), for :meth:`wait_matched`."""
         if diagnostics:
-            self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
+            self.diagnostics = self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                                             self._on_diagnostics, 100)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         rx, stamp = time.monotonic(), stamp_ns(msg.header.stamp)

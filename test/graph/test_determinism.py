@@ -12,7 +12,6 @@ the waiting, which must not give up because two busy loops slow a 2-core machine
 
 from __future__ import annotations
 
-import re
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -20,11 +19,11 @@ from pathlib import Path
 
 import pytest
 
+from spanmorph_ros.core.lockstep import Tally, parse_tally
 from spanmorph_ros.recording.reader import Bag
 
 SIM_SECONDS = 6.0
 SAMPLE_RATE = 100  # Hz, the rig YAML's valve_driver sample_rate
-TALLY = re.compile(r"lockstep: (\d+) steps to sim time ([\d.]+) s, (\d+) stale")
 WALL_TIMEOUT = 180.0  # s, generous: the run's length in wall time is what load changes
 STEP_BOUND = 10.0  # s of wall time a step may wait (valve_driver sim.lockstep_timeout; default 1 s)
 
@@ -41,7 +40,7 @@ def busy_loops() -> Iterator[list[subprocess.Popen]]:
             loop.wait()
 
 
-def _run(tmp: Path, name: str) -> tuple[dict[str, dict[int, tuple[float, ...]]], tuple[int, float, int]]:
+def _run(tmp: Path, name: str) -> tuple[dict[str, dict[int, tuple[float, ...]]], Tally]:
     """One lockstep run: per topic, the recorded values by header stamp [ns]; the driver's tally."""
     bag, logs = tmp / f"bag_{name}", tmp / f"logs_{name}"
     cmd = [sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--sim", "--lockstep", "--record",
@@ -50,8 +49,8 @@ def _run(tmp: Path, name: str) -> tuple[dict[str, dict[int, tuple[float, ...]]],
            "--set", f"valve_driver:sim.lockstep_timeout:={STEP_BOUND}"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=WALL_TIMEOUT)
     assert done.returncode == 0, done.stdout + done.stderr
-    tally = TALLY.search((logs / "valve_driver.log").read_text())
-    assert tally, (logs / "valve_driver.log").read_text()[-2000:]
+    tally = parse_tally((logs / "valve_driver.log").read_text())
+    assert tally is not None, (logs / "valve_driver.log").read_text()[-2000:]
     values: dict[str, dict[int, tuple[float, ...]]] = {}
     topics = {"/joints/state": lambda m: tuple(m.position),
               "/valve/shoulder/command": lambda m: (m.volts,), "/valve/elbow/command": lambda m: (m.volts,)}
@@ -59,7 +58,7 @@ def _run(tmp: Path, name: str) -> tuple[dict[str, dict[int, tuple[float, ...]]],
         for topic, _t, msg in reader.decoded(list(topics)):
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             values.setdefault(topic, {}).setdefault(stamp, topics[topic](msg))  # the answer, not a stop's
-    return values, (int(tally[1]), float(tally[2]), int(tally[3]))
+    return values, tally
 
 
 def test_the_same_run_idle_and_under_two_busy_loops_is_bit_identical(tmp_path, request):
@@ -67,7 +66,7 @@ def test_the_same_run_idle_and_under_two_busy_loops_is_bit_identical(tmp_path, r
     request.getfixturevalue("busy_loops")
     loaded, loaded_tally = _run(tmp_path, "loaded")
     steps = round(SIM_SECONDS * SAMPLE_RATE)
-    assert idle_tally == loaded_tally == (steps, SIM_SECONDS, 0)
+    assert idle_tally == loaded_tally == (steps, SIM_SECONDS, 0, {"shoulder": 0, "elbow": 0})
     largest = 0.0
     for topic in ("/joints/state", "/valve/shoulder/command", "/valve/elbow/command"):
         a, b = idle[topic], loaded[topic]

@@ -29,6 +29,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import RawSample, ValveCommand
 
+from spanmorph_ros.core.dac import Dac, load_dac_params
 from spanmorph_ros.core.plant.rig import Rig, load_plant_params
 from spanmorph_ros.core.protocol import SetValves
 from spanmorph_ros.mcu.emulator import Emulator
@@ -39,6 +40,7 @@ from spanmorph_ros.ros.diagnostics import ERROR
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config" / "rig_6bar_20_10.yaml"
+DAC = Dac(load_dac_params(CONFIG))  # the driver's DAC: the rig-wide dac section
 BOUND = 0.2  # [s] stale input -> centred, issue 12 (timeout 0.1 s + one check period + delivery)
 CENTRE = (128, 128)
 
@@ -204,7 +206,7 @@ def test_valve_driver_on_sim_time_without_clock_centres_stale_commands_and_keeps
     name = "valve_driver: valves"
 
     def feed() -> None:
-        pub.publish(ValveCommand(valve="shoulder", volts=6.5))
+        pub.publish(ValveCommand(valve="shoulder", volts=6.5, dac_counts=DAC.code(6.5)))
         sent.append(time.monotonic())
     probe.spin_until(lambda: probe.first(name, lambda lv, m, v: v.get("shoulder.state") == "active")
                       is not None, timeout=15.0, feed=feed)

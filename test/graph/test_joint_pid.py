@@ -23,6 +23,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import PidState, RawSample, ValveCommand
 
+from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.nodes.joint_pid import STATUS, JointPid
 from spanmorph_ros.ros.convert import joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN
@@ -435,6 +436,47 @@ def test_waits_with_valve_centred_before_any_input(ros):
         rig.spin_until(lambda: len(rig.commands) >= 2 and rig.level() == WARN)
         assert all(c.volts == 5.0 and c.dac_counts == 128 for c in rig.commands)
         assert "waiting for /joints/state" in rig.diags[-1][1]
+    finally:
+        rig.close()
+        node.destroy_node()
+
+
+def test_the_pid_centres_on_and_about_the_rig_wide_dac_valve_centre(ros):
+    node = make_pid(**{"pid.kp": 2.0, "pid.ki": 0.0, "pid.kd": 0.0, "dac.u_lo": 3.0, "dac.u_hi": 7.0,
+                       "dac.valve_centre": 5.5})
+    assert not node.has_parameter("pid.u_center")  # one valve centre: dac.valve_centre
+    rig = Rig(node)
+    client = AsyncParameterClient(rig.tester, NAME)
+    assert client.wait_for_services(timeout_sec=30.0)
+    try:
+        dac = Dac(DacParams(u_lo=3.0, u_hi=7.0))
+        rig.spin_until(lambda: len(rig.commands) >= 2 and rig.level() == WARN)  # no input yet: centred
+        assert all(c.volts == 5.5 and c.dac_counts == dac.code(5.5) == 159 for c in rig.commands)
+        rig.spin_until(lambda: rig.states and rig.states[-1].output != 5.5 and rig.level() == OK,
+                       feed=(TARGET, MEASURED))
+        cmd = rig.commands[-1]
+        assert cmd.volts == pytest.approx(5.5 + 2.0 * 0.2) and cmd.dac_counts == dac.code(cmd.volts)
+        res = set_remote(rig, client, "dac.valve_centre", 7.5)  # outside the DAC span and pid u_max
+        assert not res.successful and node._pid.u_center == 5.5
+        res = set_remote(rig, client, "pid.u_max", 5.4)  # below the centre
+        assert not res.successful and "u_center" in res.reason and "dac.valve_centre" in res.reason
+        assert set_remote(rig, client, "dac.valve_centre", 4.5).successful and node._pid.u_center == 4.5
+    finally:
+        rig.close()
+        node.destroy_node()
+
+
+def test_a_command_beyond_the_dac_span_goes_out_clipped_with_its_code(ros):
+    """pid 0-10 V on a 3-7 V DAC: the command is sent as the DAC can output it, so the driver accepts it."""
+    node = make_pid(**{"pid.kp": 50.0, "pid.ki": 0.0, "pid.kd": 0.0, "pid.u_min": 0.0, "pid.u_max": 10.0,
+                       "dac.u_lo": 3.0, "dac.u_hi": 7.0})
+    rig = Rig(node)
+    try:
+        rig.spin_until(lambda: rig.states and rig.states[-1].output == 10.0 and rig.level() == OK,
+                       feed=(TARGET, MEASURED))
+        cmd = rig.commands[-1]
+        assert (cmd.volts, cmd.dac_counts) == (7.0, 255)
+        Dac(DacParams(u_lo=3.0, u_hi=7.0)).check(cmd.volts, cmd.dac_counts)  # what the driver checks
     finally:
         rig.close()
         node.destroy_node()

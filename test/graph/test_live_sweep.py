@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
 from spanmorph_ros.cli import main
+from spanmorph_ros.core.lockstep import parse_tally
 from spanmorph_ros.recording.reader import Bag
 
 GAIN_TOL = 0.08
@@ -44,7 +44,6 @@ PERIOD_NS = 10_000_000  # the valve driver's sample period (rig YAML sample_rate
 DT_NS = 20_000_000  # the sweep's dt (50 Hz)
 SAMPLES = round(3 * 2 * math.pi / 0.02) + round(3 * 2 * math.pi / 3 / 0.02)
 """1 settle + 2 analysed cycles per frequency at 50 Hz."""
-LOCKSTEP = re.compile(r"lockstep: (\d+) steps to sim time ([\d.]+) s, (\d+) stale")
 
 
 def _points(out: Path) -> dict[float, dict]:
@@ -94,9 +93,9 @@ def test_live_sim_sweep_matches_the_offline_sweep(tmp_path):
     end = PERIOD_NS + SAMPLES * DT_NS
     assert _stamps(bag, "/valve/shoulder/command") == list(range(PERIOD_NS, end, PERIOD_NS))
     assert _stamps(bag, "/joints/state") == list(range(PERIOD_NS, end + 1, PERIOD_NS))
-    driver = LOCKSTEP.search((live / "logs" / "valve_driver.log").read_text())
+    driver = parse_tally((live / "logs" / "valve_driver.log").read_text())
     assert driver is not None, "no lockstep line from the valve driver"
-    assert driver.groups() == (str(end // PERIOD_NS), f"{end * 1e-9:.3f}", "0"), driver[0]
+    assert driver[:3] == (end // PERIOD_NS, round(end * 1e-9, 3), 0), driver.line()
     got, want = _points(live), _points(offline)
     assert sorted(got) == [1.0, 3.0]
     print("live vs offline: " + ", ".join(

@@ -522,8 +522,7 @@ def test_a_host_io_thread_held_up_after_its_read_judges_the_link_by_what_arrived
 
     emu._write = write
     emu.start()
-    backend = SerialBackend(build(SerialParams, {"port": str(tmp_path / "board")}), plant.shoulder.valve.dac,
-                            100)
+    backend = SerialBackend(build(SerialParams, {"port": str(tmp_path / "board")}), plant.dac, 100)
     judged: list[tuple[float, float]] = []  # (now, silence) of each 'no SAMPLE' judgement
     lost = backend._lost
 

@@ -6,17 +6,17 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 
 import pytest
 import rclpy
-from rclpy.node import Node
+from harness import Probe, stop
 from spanmorph_msgs.msg import SpanCommand
 
 from spanmorph_ros.cli import main
 from spanmorph_ros.graph import NodeSpec, Supervisor
 from spanmorph_ros.ros import dds
+
+WAIT = 10.0  # [s] of wall time for span_command's answer to reach the probe
 
 
 def setpoint(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -58,23 +58,18 @@ def test_an_invalid_node_name_is_refused_in_one_line(capsys, node, reason):
 
 def test_a_node_without_the_parameter_is_named_with_the_parameter(ros):
     """rclpy's own reason is 'Invalid access to undeclared parameter(s): []'."""
-    node = Node("no_profile")
+    probe = Probe("no_profile", diagnostics=False, spin_timeout=0.05)
     done = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.cli", "setpoint", "--node", "no_profile",
                              "--offset", "40"], stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        deadline = time.monotonic() + 30.0
-        while done.poll() is None:
-            assert time.monotonic() < deadline, "spanmorph setpoint did not finish"
-            rclpy.spin_once(node, timeout_sec=0.05)
+        probe.spin_until(lambda: done.poll() is not None, timeout=30.0, what="spanmorph setpoint finished")
         assert done.returncode == 1
         assert done.stderr.read() == ("spanmorph setpoint: no_profile rejected profile.offset = 40.0: it has "
                                       "no parameter profile.offset (is no_profile a span_command node?)\n")
     finally:
-        if done.poll() is None:
-            os.killpg(done.pid, signal.SIGKILL)
-        done.wait()
+        stop(done, signal.SIGKILL, group=True)
         done.stderr.close()
-        node.destroy_node()
+        probe.close()
 
 
 def test_a_value_and_profile_options_do_not_mix():
@@ -104,30 +99,28 @@ def span_command(tmp_path):
 def test_value_and_profile_switch_reach_span_command(span_command):
     dds.init()
     try:
-        node = Node("cli_probe")
+        probe = Probe("cli_probe", diagnostics=False, spin_timeout=0.01)
         commands: list[float] = []
-        sub = node.create_subscription(SpanCommand, "/span/command",
-                                       lambda m: commands.append(m.span_pct), 100)
+        sub = probe.subscribe(SpanCommand, "/span/command", lambda m: commands.append(m.span_pct))
 
-        def spin_until(done: Callable[[], bool], timeout: float = 10.0) -> None:
-            deadline = time.monotonic() + timeout
-            while not done():
-                assert time.monotonic() < deadline, "condition not reached in time"
-                rclpy.spin_once(node, timeout_sec=0.01)
+        def sine() -> bool:
+            """More than 10 commands since the list was cleared, below 40 % and above 60 %."""
+            return len(commands) > 10 and min(commands) < 40.0 and max(commands) > 60.0
 
-        spin_until(lambda: sub.get_publisher_count() >= 1 and commands[-1:] == [50.0])  # the default hold
+        probe.spin_until(lambda: sub.get_publisher_count() >= 1 and commands[-1:] == [50.0], WAIT,
+                         what="the default hold")
 
         done = setpoint("60")
         assert (done.returncode, done.stdout) == (0, "published 60 % on /span/setpoint (1 subscriber)\n"), \
             done.stderr
-        spin_until(lambda: commands[-1] == 60.0)
+        probe.spin_until(lambda: commands[-1] == 60.0, WAIT, what="60 %")
 
         done = setpoint("--profile", "sine", "--offset", "50", "--amplitude", "20", "--omega", "3")
         assert done.returncode == 0, done.stderr
         assert done.stdout == ("span_command: set profile.kind = sine, profile.offset = 50.0, "
                                "profile.amplitude = 20.0, profile.omega = 3.0\n")
         del commands[:]
-        spin_until(lambda: len(commands) > 10 and min(commands) < 40.0 and max(commands) > 60.0)
+        probe.spin_until(sine, WAIT, what="the sine")
         assert 30.0 - 1e-9 <= min(commands) and max(commands) <= 70.0 + 1e-9
 
         done = setpoint("--amplitude", "40")
@@ -139,8 +132,8 @@ def test_value_and_profile_switch_reach_span_command(span_command):
         assert done.returncode == 1 and "no such file" in done.stderr
 
         del commands[:]
-        spin_until(lambda: len(commands) > 10 and min(commands) < 40.0 and max(commands) > 60.0)  # still sine
+        probe.spin_until(sine, WAIT, what="still the sine")
         assert 30.0 - 1e-9 <= min(commands) and max(commands) <= 70.0 + 1e-9
-        node.destroy_node()
+        probe.close()
     finally:
         rclpy.try_shutdown()

@@ -9,13 +9,13 @@ in lockstep, so every command step is exact.
 from __future__ import annotations
 
 import math
-import time
+import sys
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
+from harness import Probe, Status
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -25,67 +25,54 @@ from spanmorph_msgs.msg import WingTarget
 from std_msgs.msg import Float64
 
 from spanmorph_ros.config_files import CONFIG_DIR
+from spanmorph_ros.core import kinematics
+from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.core.kinematics import KinematicsParams
-from spanmorph_ros.core.mapping import MappingParams, span_to_joints, span_to_tip
+from spanmorph_ros.core.mapping import MappingParams, span_to_joints, span_to_mode_tip, span_to_tip
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, make_profile
 from spanmorph_ros.graph import NodeSpec, Supervisor
+from spanmorph_ros.graph.description import rig_graph
+from spanmorph_ros.graph.parameters import check_files, check_overrides
 from spanmorph_ros.nodes.avian_mapping import AvianMapping
 from spanmorph_ros.nodes.inverse_kinematics import InverseKinematics
 from spanmorph_ros.nodes.span_command import SpanCommand
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN
 
 TICK_NS = 20_000_000  # 50 Hz
+WAIT = 5.0  # [s] of wall time for an in-process node's answer
+CONNECT = 10.0  # [s] of wall time for discovery
 
 
-class Probe:
-    """A tester node spinning with the nodes under test; records what it hears."""
+class SpanProbe(Probe):
+    """The ``span_probe`` node (harness :class:`Probe`): keeps the messages of each topic it listens to."""
 
     def __init__(self, *nodes: Node) -> None:
-        self.node = Node("span_probe")
-        self.executor = SingleThreadedExecutor()
-        for n in (self.node, *nodes):
-            self.executor.add_node(n)
-        self.heard: dict[str, list] = {}
-        self.diags: list[tuple[str, int, str]] = []  # (status name, level, message)
-        self._subs = []
-        self._pubs = []
-        self.listen(DiagnosticArray, "/diagnostics", self._on_diag)
+        super().__init__("span_probe", *nodes)
+        self.heard: dict[str, list[Any]] = {}
+        self.subscriptions: list[Any] = [self.diagnostics]
+        """Every subscription of the probe, for :meth:`wait_matched`."""
 
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        self.diags += [(s.name, s.level[0], s.message) for s in msg.status]
-
-    def listen(self, kind: type, topic: str, callback: Callable | None = None) -> list:
+    def listen(self, kind: type, topic: str) -> list[Any]:
+        """Every ``topic`` message, in arrival order (also ``heard[topic]``)."""
         heard = self.heard.setdefault(topic, [])
-        self._subs.append(self.node.create_subscription(kind, topic, callback or heard.append, 100))
+        self.subscriptions.append(self.subscribe(kind, topic, heard.append))
         return heard
 
-    def publisher(self, kind: type, topic: str):
-        pub = self.node.create_publisher(kind, topic, 10)
-        self._pubs.append(pub)
-        return pub
+    def next_message(self, topic: str, timeout: float = WAIT) -> Any:
+        """The next ``topic`` message, spinning for it at most ``timeout`` s."""
+        heard = self.heard[topic]
+        count = len(heard)
+        self.spin_until(lambda: len(heard) > count, timeout, what=f"a message on {topic}")
+        return heard[count]
 
     def connect(self) -> None:
         """Wait until every probe publisher and subscription is matched."""
-        self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in self._pubs)
-                        and all(s.get_publisher_count() >= 1 for s in self._subs), timeout=10.0)
+        self.wait_matched(subscriptions=self.subscriptions, timeout=CONNECT)
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 5.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not done():
-            assert time.monotonic() < deadline, "condition not reached in time"
-            self.executor.spin_once(timeout_sec=0.01)
 
-    def next_message(self, topic: str, timeout: float = 5.0):
-        heard = self.heard[topic]
-        count = len(heard)
-        self.spin_until(lambda: len(heard) > count, timeout)
-        return heard[count]
-
-    def wait_diag(self, name: str, level: int, contains: str = "") -> str:
-        def seen() -> bool:
-            return any(n == name and lv == level and contains in m for n, lv, m in self.diags)
-        self.spin_until(seen)
-        return next(m for n, lv, m in self.diags if n == name and lv == level and contains in m)
+def says(text: str) -> Callable[[Status], bool]:
+    """A status whose message contains ``text``."""
+    return lambda status: text in status.message
 
 
 def params(**values: object) -> list[Parameter]:
@@ -94,28 +81,30 @@ def params(**values: object) -> list[Parameter]:
 
 def test_span_command_refuses_bad_setpoints_and_keeps_the_last_good(ros):
     node = SpanCommand(parameter_overrides=params(max_extension_rate=1000.0, max_retraction_rate=1000.0))
-    probe = Probe(node)
+    probe = SpanProbe(node)
     commands = probe.listen(SpanCommandMsg, "/span/command")
     setpoint = probe.publisher(Float64, "/span/setpoint")
     probe.connect()
     for good, bad, why in [(40.0, math.nan, "not a finite number"), (45.0, math.inf, "not a finite number"),
                            (55.0, 90.0, "outside the operating domain"), (60.0, 10.0, "outside the")]:
         setpoint.publish(Float64(data=good))
-        probe.spin_until(lambda g=good: bool(commands) and commands[-1].span_pct == g)
+        probe.spin_until(lambda g=good: bool(commands) and commands[-1].span_pct == g, WAIT)
         assert (node.get_parameter("profile.kind").value, node.get_parameter("profile.offset").value) == \
             ("hold", good)
-        probe.diags.clear()
+        probe.statuses.clear()
         setpoint.publish(Float64(data=bad))
-        message = probe.wait_diag("span_command: setpoint", ERROR, why)
+        message = probe.wait_reported("span_command: setpoint", level=ERROR,
+                                      where=says(why), timeout=WAIT).message
         assert "refused" in message
         count = len(commands)
-        probe.spin_until(lambda c=count: len(commands) >= c + 5)
+        probe.spin_until(lambda c=count: len(commands) >= c + 5, WAIT)
         assert {m.span_pct for m in commands[count:]} == {good}
         assert node.get_parameter("profile.offset").value == good
     assert node.set_parameters(params(**{"span_map.out_of_domain": "clamp"}))[0].successful
     setpoint.publish(Float64(data=90.0))  # now saturated to the domain instead of refused
-    probe.wait_diag("span_command: setpoint", WARN, "saturated to the domain")
-    probe.spin_until(lambda: commands[-1].span_pct == 75.0)
+    probe.wait_reported("span_command: setpoint", level=WARN,
+                        where=says("saturated to the domain"), timeout=WAIT)
+    probe.spin_until(lambda: commands[-1].span_pct == 75.0, WAIT)
     node.destroy_node()
 
 
@@ -123,7 +112,7 @@ def test_rate_limits_profile_switch_and_rejection_on_the_sim_clock(ros):
     limits = RateLimits(max_extension_rate=10.0, max_retraction_rate=30.0)
     node = SpanCommand(parameter_overrides=params(use_sim_time=True, publish_rate=50.0,
                                                   max_extension_rate=10.0, max_retraction_rate=30.0))
-    probe = Probe(node)
+    probe = SpanProbe(node)
     commands = probe.listen(SpanCommandMsg, "/span/command")
     clock = probe.publisher(Clock, "/clock")
     setpoint = probe.publisher(Float64, "/span/setpoint")
@@ -143,7 +132,7 @@ def test_rate_limits_profile_switch_and_rejection_on_the_sim_clock(ros):
 
     def steps_to(value: float, count: int) -> list[float]:
         setpoint.publish(Float64(data=value))
-        probe.spin_until(lambda: node.get_parameter("profile.offset").value == value)
+        probe.spin_until(lambda: node.get_parameter("profile.offset").value == value, WAIT)
         values = [tick() for _ in range(count)]
         return [b - a for a, b in zip([commands[-count - 1].span_pct, *values], values, strict=False)]
 
@@ -176,7 +165,7 @@ def test_span_command_plays_a_packaged_csv_profile_by_relative_name(ros):
     name = "avian_profiles/extension_retraction_illustrative.csv"
     node = SpanCommand(parameter_overrides=params(**{"use_sim_time": True, "profile.kind": "csv",
                                                      "profile.csv": name, "profile.loop": True}))
-    probe = Probe(node)
+    probe = SpanProbe(node)
     probe.listen(SpanCommandMsg, "/span/command")
     clock = probe.publisher(Clock, "/clock")
     probe.connect()
@@ -195,7 +184,7 @@ def test_span_command_plays_a_packaged_csv_profile_by_relative_name(ros):
 
 def test_avian_mapping_numbers_flags_and_refusals(ros):
     node = AvianMapping()
-    probe = Probe(node)
+    probe = SpanProbe(node)
     targets = probe.listen(WingTarget, "/wing/target")
     command = probe.publisher(SpanCommandMsg, "/span/command")
     probe.connect()
@@ -222,14 +211,21 @@ def test_avian_mapping_numbers_flags_and_refusals(ros):
     assert math.degrees(capped.theta3) == pytest.approx(90.0) and capped.clamped and capped.reachable
 
     assert node.set_parameters(params(**{"geometry.shoulder_range": [0.0, 0.5]}))[0].successful
-    unreachable = mapped(50.0)  # needs shoulder 59.4 deg > 0.5 rad
-    assert (unreachable.reachable, unreachable.clamped) == (False, False)
-    probe.wait_diag("avian_mapping: mapping", WARN, "unreachable in coupled_xy")
+    probe.statuses.clear()
+    beyond = mapped(50.0)  # needs shoulder 59.4 deg > 0.5 rad: inverse_kinematics' to tell, not the mapping's
+    assert (beyond.reachable, beyond.clamped) == (True, False)
+    probe.wait_reported("avian_mapping: mapping", level=OK, where=says("mapping"), timeout=WAIT)
+    assert node.set_parameters(params(**{"span_map.out_of_domain": "clamp"}))[0].successful
+    saturated = mapped(80.0)  # reachable is the mapping's domain check
+    assert (saturated.span_pct, saturated.reachable, saturated.clamped) == (75.0, False, True)
+    probe.wait_reported("avian_mapping: mapping", level=WARN,
+                        where=says("span saturated to the domain"), timeout=WAIT)
+    assert node.set_parameters(params(**{"span_map.out_of_domain": "error"}))[0].successful
 
     for bad, why in [(math.nan, "not a finite number"), (80.0, "outside the operating domain")]:
         count = len(targets)
         publish(bad)
-        probe.wait_diag("avian_mapping: mapping", ERROR, why)
+        probe.wait_reported("avian_mapping: mapping", level=ERROR, where=says(why), timeout=WAIT)
         assert mapped(60.0).span_pct == 60.0 and len(targets) == count + 1  # nothing published for bad
     node.destroy_node()
 
@@ -242,7 +238,7 @@ def wing_target(span: float) -> WingTarget:
 
 def test_inverse_kinematics_coupled_xy_and_unreachable_policies(ros):
     node = InverseKinematics()
-    probe = Probe(node)
+    probe = SpanProbe(node)
     probe.listen(JointState, "/joints/target")
     target = probe.publisher(WingTarget, "/wing/target")
     probe.connect()
@@ -253,22 +249,69 @@ def test_inverse_kinematics_coupled_xy_and_unreachable_policies(ros):
         assert list(joints.name) == ["shoulder", "elbow", "wrist"]
         return [math.degrees(a) for a in joints.position]
 
+    # derived by bisection in test/unit/test_kinematics.py (test_coupled_xy_reference_angles_by_bisection)
     assert solved(wing_target(50.0)) == pytest.approx([59.413, 120.341, 120.341], abs=5e-4)
-    probe.wait_diag("inverse_kinematics: ik", OK)
+    probe.wait_reported("inverse_kinematics: ik", level=OK, timeout=WAIT)
     far = WingTarget(x3=0.8, y3=0.0, theta3=0.0, ik_mode="coupled_xy", reachable=False)
     assert solved(far) == pytest.approx([0.0, 0.0, 0.0], abs=1e-5)  # clamp: the straight wing [deg]
-    probe.wait_diag("inverse_kinematics: ik", WARN, "unreachable target clamped")
+    probe.wait_reported("inverse_kinematics: ik", level=WARN,
+                        where=says("unreachable target clamped"), timeout=WAIT)
 
     assert node.set_parameters(params(unreachable_policy="hold"))[0].successful
     good = solved(wing_target(40.0))
     assert solved(far) == good  # hold: the last good joint target again
-    probe.wait_diag("inverse_kinematics: ik", ERROR, "radius 800.000 mm is outside [160.000, 700.000] mm")
+    probe.wait_reported("inverse_kinematics: ik", level=ERROR,
+                        where=says("radius 800.000 mm is outside [160.000, 700.000] mm"), timeout=WAIT)
     node.destroy_node()
+
+
+def test_the_ik_runs_once_per_target_in_inverse_kinematics(ros, monkeypatch):
+    original = kinematics.inverse
+    calls: list[tuple[float, float, float]] = []
+
+    def counted(x3: float, y3: float, theta3: float, *args: object, **kwargs: object):
+        calls.append((x3, y3, theta3))
+        return original(x3, y3, theta3, *args, **kwargs)
+
+    for name, module in list(sys.modules.items()):  # every module that imported the IK by name
+        if name.startswith("spanmorph_ros") and getattr(module, "inverse", None) is original:
+            monkeypatch.setattr(module, "inverse", counted)
+    mapping, ik = AvianMapping(), InverseKinematics()
+    probe = SpanProbe(mapping, ik)
+    probe.listen(JointState, "/joints/target")
+    command = probe.publisher(SpanCommandMsg, "/span/command")
+    probe.connect()
+    probe.spin_until(lambda: mapping.count_subscribers("/wing/target") >= 1, WAIT)
+    for span in (30.0, 50.0, 70.0):
+        command.publish(SpanCommandMsg(span_pct=span))
+        probe.next_message("/joints/target")
+    tips = [span_to_mode_tip(span, MappingParams(), "coupled_xy") for span in (30.0, 50.0, 70.0)]
+    assert calls == [(t.x3, t.y3, t.theta3) for t in tips]  # once each, none in avian_mapping
+    ik.destroy_node()
+    mapping.destroy_node()
+
+
+@pytest.mark.parametrize("factory", [AvianMapping, InverseKinematics])
+def test_a_node_refuses_the_removed_geometry_unreachable(ros, factory):
+    node = factory(parameter_overrides=params(**{"geometry.unreachable": "clamp"}))
+    try:
+        with pytest.raises(ConfigError, match="geometry.unreachable: not a parameter of this node"):
+            check_overrides(node)
+    finally:
+        node.destroy_node()
+
+
+def test_a_params_file_setting_geometry_unreachable_is_refused(tmp_path):
+    path = tmp_path / "rig.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    geometry: {unreachable: clamp}\n")
+    nodes = rig_graph("sim", None)
+    with pytest.raises(ConfigError, match=r"geometry\.unreachable"):
+        check_files([path], nodes, nodes)
 
 
 def test_forward_kinematics_reproduces_the_span(ros):
     node = InverseKinematics()
-    probe = Probe(node)
+    probe = SpanProbe(node)
     probe.listen(WingTarget, "/wing/measured")
     state = probe.publisher(JointState, "/joints/state")
     probe.connect()
@@ -285,10 +328,11 @@ def test_forward_kinematics_reproduces_the_span(ros):
         assert measured.theta3 == pytest.approx(joints.shoulder, abs=1e-12)  # coupled: theta3 = theta0
         assert measured.header.stamp.sec == 7
     state.publish(JointState(name=["shoulder"], position=[0.5]))
-    probe.wait_diag("inverse_kinematics: fk", WARN, "lacks elbow, wrist")
+    probe.wait_reported("inverse_kinematics: fk", level=WARN, where=says("lacks elbow, wrist"), timeout=WAIT)
     count = len(probe.heard["/wing/measured"])
     state.publish(JointState(name=["shoulder", "elbow", "wrist"], position=[0.5]))  # never read partly
-    probe.wait_diag("inverse_kinematics: fk", WARN, "refused: JointState with 3 names")
+    probe.wait_reported("inverse_kinematics: fk", level=WARN,
+                        where=says("refused: JointState with 3 names"), timeout=WAIT)
     assert len(probe.heard["/wing/measured"]) == count
     node.destroy_node()
 
@@ -303,7 +347,7 @@ def test_the_chain_in_real_processes_with_a_params_file(ros, tmp_path):
     try:
         for module in ("span_command", "avian_mapping", "inverse_kinematics"):
             supervisor.start(NodeSpec(module, module), config)
-        probe = Probe()
+        probe = SpanProbe()
         joints = probe.listen(JointState, "/joints/target")
         setpoint = probe.publisher(Float64, "/span/setpoint")
         probe.connect()

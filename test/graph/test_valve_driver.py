@@ -26,6 +26,7 @@ from sensor_msgs.msg import FluidPressure
 from spanmorph_msgs.msg import RawSample, ValveCommand
 
 from spanmorph_ros.core.calibration import Potentiometer, PressureSensor
+from spanmorph_ros.core.dac import Dac
 from spanmorph_ros.core.plant.rig import PressureLimitError, Rig, load_plant_params
 from spanmorph_ros.nodes.valve_driver import STATUS_BACKEND, STATUS_VALVES, ValveDriver
 from spanmorph_ros.ros import dds
@@ -34,6 +35,7 @@ from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig_6bar_20_10.yaml"
 PLANT = load_plant_params(CONFIG)
+DAC = Dac(PLANT.dac)  # the rig-wide dac section: 8 bits over 3-7 V
 MUSCLES = ("shoulder_A", "shoulder_B", "elbow_A", "elbow_B")
 NAME = "valve_driver"
 WRONG_VALVES = ("elbow", "shoulder", "", "wrist", "SHOULDER")  # valve fields, each wrong on some topic
@@ -75,14 +77,23 @@ class Probe:
         self.clock.append((time.monotonic(), stamp_ns(msg.clock)))
 
     def spin_until(self, done: Callable[[], bool], timeout: float = 20.0,
-                   feed: dict[str, float] | None = None, valves: dict[str, str] | None = None) -> None:
+                   feed: dict[str, float] | None = None, valves: dict[str, str] | None = None,
+                   counts: dict[str, int] | None = None, volts: dict[str, float] | None = None) -> None:
         """Spin until ``done()``; meanwhile publish the ``feed`` commands [V] every 20 ms.
 
-        ``valves`` names another ``valve`` field than the topic's for some of the joints.
+        ``valves`` names another ``valve`` field than the topic's for some of the joints; ``counts``
+        (with ``volts``) publishes, for some joints, ``volts`` [V] with the DAC code given.
         """
         names = valves or {}
         publish = None if feed is None else lambda: [self.command(j, v, names.get(j)) for j, v in
                                                      feed.items()]
+        if counts:  # commands whose DAC code is given (with their ``volts``): published besides the feed
+            def publish_all(plain: Callable[[], object] | None = publish) -> None:
+                if plain is not None:
+                    plain()
+                for j, c in counts.items():
+                    self.command(j, (volts or {})[j], counts=c)
+            publish = publish_all
         spin_until(lambda: self.executor.spin_once(timeout_sec=0.002), done, timeout, publish, 0.02)
 
     def spin_for(self, seconds: float, feed: dict[str, float] | None = None) -> None:
@@ -121,9 +132,13 @@ class Probe:
         after = next(m for m in self.raw if stamp_ns(m.header.stamp) >= max(centred))
         return max(needed, after.mcu_time_us + round(seconds * 1e6))
 
-    def command(self, joint: str, volts: float, valve: str | None = None) -> None:
-        """Publish ``volts`` [V] on ``joint``'s topic, naming ``valve`` (default: the topic's)."""
-        self.cmd[joint].publish(ValveCommand(valve=joint if valve is None else valve, volts=volts))
+    def command(self, joint: str, volts: float, valve: str | None = None, counts: int | None = None) -> None:
+        """Publish ``volts`` [V] on ``joint``'s topic, naming ``valve`` (default: the topic's), with DAC
+        code ``counts`` (default: the rig DAC's code of ``volts``, as joint_pid sends; 0 if not finite)."""
+        if counts is None:
+            counts = DAC.code(volts) if math.isfinite(volts) else 0
+        self.cmd[joint].publish(ValveCommand(valve=joint if valve is None else valve, volts=volts,
+                                             dac_counts=counts))
 
     def status(self, name: str) -> tuple[int, str, dict[str, str]] | None:
         return self.diags[name][-1] if self.diags.get(name) else None
@@ -313,6 +328,25 @@ class TestRealTimeProcess:
         probe.spin_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
 
 
+    @pytest.mark.parametrize("joint", ["shoulder", "elbow"])
+    def test_a_code_that_does_not_fit_its_volts_is_refused_and_the_valve_stays_safe(self, probe, joint):
+        other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
+        good = probe_state(probe, joint)
+        probe.spin_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
+        wrong = DAC.code(6.25) + 3  # 47 mV off on the 3-7 V DAC: more than half a step
+        probe.command(joint, 6.25, counts=wrong)
+        probe.spin_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
+        _, message, values = probe.status(STATUS_VALVES)
+        assert (f"{joint} valve command 6.25 V refused: dac_counts {wrong} is {DAC.volts(wrong):.4f} V on "
+                "the DAC (8 bits over 3-7 V), not 6.2500 V") in message
+        assert "the last good command is held" in message and values[f"{joint}.state"] == "active"
+        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={other: 5.0},
+                         counts={joint: wrong}, volts={joint: 6.25})  # a stream of them is not fresh
+        assert probe.status(STATUS_VALVES)[2][f"{joint}.state"] == "centred"
+        assert probe.status(STATUS_VALVES)[2][f"{joint}.command_v"] == "5.0000"
+        probe.spin_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
+
+
 def probe_state(probe: Probe, joint: str) -> Callable[[int, str], Callable[[], bool]]:
     """``shows(level, volts)``: a condition, the valves status has ``level`` and ``joint`` holds ``volts``."""
     def shows(level: int, volts: str) -> Callable[[], bool]:
@@ -380,7 +414,8 @@ def make_driver(**params: object) -> ValveDriver:
 def test_runtime_parameters_apply_and_fixed_ones_are_refused(ros):
     node = make_driver()
     assert node.backend.rig.params == PLANT  # ROS parameters plant.* == the file's plant section
-    assert node.get_parameter("plant.shoulder.valve.dac.u_lo").value == 3.0
+    assert node.get_parameter("dac.u_lo").value == 3.0 and node.backend.rig.dac.params == PLANT.dac
+    assert not node.has_parameter("plant.shoulder.valve.dac.u_lo")  # one DAC setting: the rig-wide dac.*
     elbow_range = node.get_parameter("plant.elbow.range").value
     assert elbow_range == pytest.approx([math.radians(60), math.radians(170)])
     ok = node.set_parameters_atomically([Parameter("command_timeout", value=0.25)])
@@ -394,15 +429,47 @@ def test_runtime_parameters_apply_and_fixed_ones_are_refused(ros):
     node.destroy_node()
 
 
-def test_plant_fault_centres_the_valves_and_reports_error_without_a_crash(ros, monkeypatch):
-    real_step = Rig.step
+def test_the_plant_gets_exactly_the_commands_code_not_a_second_rounding(ros):
+    node = make_driver()
+    probe = Probe(node)
+    tie = DAC.volts(150) + DAC.step / 2  # halfway: the plant's own rounding would give code 151
+    probe.spin_until(lambda: node.backend.held_codes[0] == 150, feed={"elbow": 5.0}, counts={"shoulder": 150},
+                     volts={"shoulder": tie})
+    probe.spin_for(0.05, feed={"elbow": 5.0})
+    assert node.backend.rig.state.joint("shoulder").applied_v == DAC.volts(150) != DAC.quantise(tie)
+    probe.close()
+    node.shutdown()
+    node.destroy_node()
 
-    def step(self: Rig, *commands: float, dt: float):
+
+def test_the_driver_centres_at_the_dac_valve_centre(ros):
+    node = make_driver(**{"dac.valve_centre": 5.5})
+    probe = Probe(node)
+    centre = DAC.code(5.5)
+    probe.spin_until(lambda: probe.level(STATUS_VALVES) == OK, feed={"shoulder": 6.5, "elbow": 4.0})
+    assert node.backend.held_codes == (DAC.code(6.5), DAC.code(4.0))
+    probe.spin_until(lambda: all(probe.status(STATUS_VALVES)[2][f"{j}.state"] == "centred"
+                                 for j in ("shoulder", "elbow")))  # the commands stopped: both stale
+    assert probe.level(STATUS_VALVES) == ERROR and node.backend.held_codes == (centre, centre)
+    values = probe.status(STATUS_VALVES)[2]
+    assert values["shoulder.command_v"] == values["elbow.command_v"] == "5.5000"
+    probe.spin_for(0.05)
+    assert [j.applied_v for j in node.backend.rig.state.joints] == [DAC.volts(centre)] * 2
+    node.shutdown()  # centres (already centred) and closes the backend
+    assert node.backend.held_codes == (centre, centre)
+    probe.close()
+    node.destroy_node()
+
+
+def test_plant_fault_centres_the_valves_and_reports_error_without_a_crash(ros, monkeypatch):
+    real_step = Rig.step_codes
+
+    def step_codes(self: Rig, *codes: int, dt: float):
         if self.t > 0.3:
             raise PressureLimitError("elbow_B", 6.2e5, 6.0e5, self.t + dt)
-        return real_step(self, *commands, dt=dt)
+        return real_step(self, *codes, dt=dt)
 
-    monkeypatch.setattr(Rig, "step", step)
+    monkeypatch.setattr(Rig, "step_codes", step_codes)
     node = make_driver()
     probe = Probe(node)
     probe.spin_until(lambda: probe.level(STATUS_BACKEND) == ERROR, feed={"shoulder": 7.0, "elbow": 6.0})

@@ -21,12 +21,13 @@ from spanmorph_ros.backends.serial import LinkState, SerialBackend, SerialParams
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.plant.rig import Rig, load_plant_params
+from spanmorph_ros.core.plant.valve import InvalidCommand
 from spanmorph_ros.core.protocol import Heartbeat, Hello, SetValves
 from spanmorph_ros.mcu.emulator import BoardParams, Emulator, FaultParams
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig_6bar_20_10.yaml"
 PLANT = load_plant_params(CONFIG)
-DAC_PARAMS = PLANT.shoulder.valve.dac  # the rig's DAC: 8 bits over 3-7 V (the host must use the same)
+DAC_PARAMS = PLANT.dac  # the rig-wide dac section: 8 bits over 3-7 V, the plant's and the host's
 DAC = Dac(DAC_PARAMS)
 CENTRE = (128, 128)
 REPO = Path(__file__).resolve().parents[2]
@@ -49,7 +50,7 @@ class Driver:
         deadline = time.monotonic() + timeout
         while True:
             for joint, volts in (feed or {}).items():
-                self.backend.command(joint, volts)
+                self.backend.command(joint, *DAC.encode(volts))
             if lease:
                 self.backend.keepalive(LEASE)
             self.samples += self.backend.poll()
@@ -144,8 +145,8 @@ def test_samples_stream_and_commands_reach_the_board_as_dac_counts(rig):
     assert health.message == f"board 0x454d5531 (protocol 1.0) on {rig.link} at 115200 baud, 100 Hz"
     assert emu.state().watchdog_trips == 0  # 0.5 s idle on the board's clock: the HEARTBEATs fed it
     assert any(isinstance(m, Heartbeat) for _, _, m in emu.rx_log)
-    driver.backend.command("shoulder", 6.0)
-    driver.backend.command("elbow", 4.0)
+    driver.backend.command("shoulder", *DAC.encode(6.0))
+    driver.backend.command("elbow", *DAC.encode(4.0))
     driver.until(lambda: emu.state().counts == (DAC.code(6.0), DAC.code(4.0)) == (191, 64))
     driver.backend.centre("elbow")  # the node does this on a stale command
     driver.until(lambda: emu.state().counts == (191, 128))
@@ -153,6 +154,19 @@ def test_samples_stream_and_commands_reach_the_board_as_dac_counts(rig):
     values = driver.backend.health().values
     assert (values["sessions"], values["faults"], values["crc_errors"], values["centre_sent"]) == (1, 0, 0, 0)
     assert float(values["latency_p99_ms"]) >= float(values["latency_p50_ms"]) > 0.0
+
+
+def test_the_board_gets_exactly_the_commands_code_and_a_mismatch_is_refused(rig):
+    emu = rig.emulator()
+    driver = rig.driver()
+    driver.until(lambda: driver.running())
+    tie = DAC.volts(150) + DAC.step / 2  # the host would round this to 151: the code given is sent
+    driver.backend.command("shoulder", tie, 150)
+    driver.until(lambda: emu.state().counts == (150, 128))
+    with pytest.raises(InvalidCommand, match="dac_counts 160 is .* not 5.0000 V"):
+        driver.backend.command("elbow", 5.0, 160)
+    driver.until(lambda: driver.samples[-1].applied_v == (DAC.volts(150), DAC.volts(128)))
+    assert emu.state().counts == (150, 128) and driver.backend.held_codes == (150, 128)
 
 
 def test_a_non_default_rate_and_watchdog_are_configured(rig):

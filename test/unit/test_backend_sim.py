@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -13,17 +14,19 @@ from hypothesis import strategies as st
 
 from spanmorph_ros.backends.base import (
     BACKENDS,
-    CENTRE_V,
     Level,
     UnknownValveError,
 )
 from spanmorph_ros.backends.sim import SimBackend, SimParams, create
 from spanmorph_ros.core.config import build
-from spanmorph_ros.core.plant.rig import PlantParams, PressureLimitError, Rig, load_plant_params
+from spanmorph_ros.core.dac import Dac, DacParams
+from spanmorph_ros.core.plant.rig import PlantModelParams, PressureLimitError, Rig, load_plant_params
 from spanmorph_ros.core.plant.valve import InvalidCommand
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig_6bar_20_10.yaml"
 PLANT = load_plant_params(CONFIG)
+DAC = Dac(PLANT.dac)  # the rig-wide dac section: 8 bits over 3-7 V
+CENTRE_V = PLANT.dac.valve_centre
 
 
 def make(rate: int = 100, seed: int = 3) -> SimBackend:
@@ -70,7 +73,7 @@ def test_commands_are_held_between_ticks_exactly_as_stepping_the_rig():
     for k in range(60):
         if k in schedule:
             joint, volts = schedule[k]
-            backend.command(joint, volts)
+            backend.command(joint, *DAC.encode(volts))
             held[backend.joints.index(joint)] = volts
         backend.tick()
         (sample,) = backend.poll()
@@ -78,18 +81,18 @@ def test_commands_are_held_between_ticks_exactly_as_stepping_the_rig():
         assert sample.pot_counts == expected.pot_counts
         assert sample.pressure_counts == expected.pressure_counts
         assert sample.applied_v == expected.applied_v
-    assert backend.held == (4.0, 3.5)
+    assert backend.held == (DAC.encode(4.0)[0], DAC.encode(3.5)[0])
 
 
 def test_a_command_above_centre_drives_the_shoulder_up_and_below_down():
     backend = make()
     theta0 = backend.rig.state.joint("shoulder").theta
-    backend.command("shoulder", 7.0)
+    backend.command("shoulder", *DAC.encode(7.0))
     run(backend, 50)
     theta_up = backend.rig.state.joint("shoulder").theta
     assert theta_up > theta0 + 0.05
     assert backend.rig.state.joint("shoulder").applied_v == 7.0  # top of the 3-7 V DAC span
-    backend.command("shoulder", 3.0)
+    backend.command("shoulder", *DAC.encode(3.0))
     run(backend, 100)  # venting is slower than filling (the exhaust restriction)
     assert backend.rig.state.joint("shoulder").theta < theta_up - 0.05
 
@@ -98,35 +101,64 @@ def test_a_command_above_centre_drives_the_shoulder_up_and_below_down():
                  st.just(math.nan)))
 def test_invalid_commands_are_refused_and_the_last_good_one_is_held(volts):
     backend = SimBackend(Rig(PLANT), 100)
-    backend.command("elbow", 6.0)
+    backend.command("elbow", *DAC.encode(6.0))
     with pytest.raises(InvalidCommand, match="refused"):
-        backend.command("elbow", volts)
-    assert backend.held == (5.0, 6.0)
+        backend.command("elbow", volts, DAC.code(6.0))
+    assert backend.held == (5.0, DAC.encode(6.0)[0])
+
+
+def test_the_plant_gets_exactly_the_commands_code():
+    backend = make()
+    code = DAC.code(6.0)
+    volts = DAC.volts(code) + 0.45 * DAC.step  # within half a step: the code is what counts
+    backend.command("shoulder", volts, code)
+    assert backend.held_codes == (code, DAC.code(5.0)) and backend.held == (volts, 5.0)
+    (sample,) = run(backend, 1)
+    assert sample.applied_v[0] == DAC.volts(code) == backend.rig.state.joint("shoulder").applied_v
+
+
+@pytest.mark.parametrize(("volts", "code", "words"), [
+    (6.0, 200, "dac_counts 200 is 6.1373 V on the DAC (8 bits over 3-7 V), not 6.0000 V"),
+    (6.0, 256, "DAC code 256 outside 0..255"),
+    (6.0, -1, "DAC code -1 outside 0..255"),
+    (9.0, 255, "not 9.0000 V"),  # beyond the DAC span: its code does not give 9 V
+])
+def test_a_code_that_does_not_fit_its_volts_is_refused_and_the_valve_holds(volts, code, words):
+    backend = make(seed=1)
+    twin = make(seed=1)
+    for b in (backend, twin):
+        b.command("shoulder", *DAC.encode(6.5))
+    with pytest.raises(InvalidCommand, match="refused") as exc:
+        backend.command("shoulder", volts, code)
+    assert words in str(exc.value) and "the last good command is held" in str(exc.value)
+    assert backend.held == twin.held and backend.held_codes == twin.held_codes
+    assert [s.pot_counts for s in run(backend, 10)] == [s.pot_counts for s in run(twin, 10)]
 
 
 def test_refused_command_changes_nothing_downstream():
     good, refused = make(seed=1), make(seed=1)
     for b in (good, refused):
-        b.command("shoulder", 6.0)
+        b.command("shoulder", *DAC.encode(6.0))
     with pytest.raises(InvalidCommand):
-        refused.command("shoulder", 12.0)
+        refused.command("shoulder", 12.0, DAC.top)
     assert [s.pot_counts for s in run(good, 20)] == [s.pot_counts for s in run(refused, 20)]
 
 
 def test_unknown_valve_is_named():
     backend = make()
     with pytest.raises(UnknownValveError, match="no valve 'wrist'; this backend drives shoulder, elbow"):
-        backend.command("wrist", 5.0)
+        backend.command("wrist", *DAC.encode(5.0))
     with pytest.raises(UnknownValveError):
         backend.centre("wrist")
 
 
 def test_centre_one_valve_or_all():
     backend = make()
-    backend.command("shoulder", 7.0)
-    backend.command("elbow", 3.0)
+    backend.command("shoulder", *DAC.encode(7.0))
+    backend.command("elbow", *DAC.encode(3.0))
     backend.centre("elbow")
     assert backend.held == (7.0, CENTRE_V)
+    assert backend.held_codes == (DAC.top, DAC.code(CENTRE_V))
     backend.centre()
     assert backend.held == (CENTRE_V, CENTRE_V)
 
@@ -136,27 +168,27 @@ class FaultyRig(Rig):
 
     fail_at = 0.025
 
-    def step(self, *commands: float, dt: float):
+    def step_codes(self, *codes: int, dt: float):
         if self.t + dt > self.fail_at:
             raise PressureLimitError("shoulder_A", 6.1e5, 6.0e5, self.t + dt)
-        return super().step(*commands, dt=dt)
+        return super().step_codes(*codes, dt=dt)
 
 
 def test_plant_error_centres_the_valves_latches_error_and_stops_sampling():
     backend = SimBackend(FaultyRig(PLANT), 100)
     notified = []
     backend.start(lambda: notified.append(True))
-    backend.command("shoulder", 7.0)
-    backend.command("elbow", 6.0)
+    backend.command("shoulder", *DAC.encode(7.0))
+    backend.command("elbow", *DAC.encode(6.0))
     assert len(run(backend, 2)) == 2
     assert backend.health().level is Level.OK and not notified
     assert run(backend, 5) == []
     assert notified == [True]  # once, when the fault latched
     assert backend.held == (CENTRE_V, CENTRE_V)
-    backend.command("shoulder", 6.0)  # ignored while the fault is latched
+    backend.command("shoulder", *DAC.encode(6.0))  # ignored while the fault is latched
     assert backend.held == (CENTRE_V, CENTRE_V) and backend.fault is not None
     with pytest.raises(InvalidCommand):
-        backend.command("shoulder", math.nan)  # still validated
+        backend.command("shoulder", math.nan, 0)  # still validated
     health = backend.health()
     assert health.level is Level.ERROR
     assert "plant fault" in health.message and "shoulder_A at 6.1000 bar gauge" in health.message
@@ -181,16 +213,21 @@ def test_close_drops_queued_samples():
     assert backend.poll() == []
 
 
-def test_create_declares_the_plant_and_seed_and_builds_the_rig():
+def test_create_declares_the_plant_its_dac_and_seed_and_builds_the_rig():
     declared = []
+    dac = DacParams(u_lo=2.0, u_hi=8.0, valve_centre=5.5)
+    values = {"plant.": PLANT, "dac.": dac, "sim.": build(SimParams, {"seed": 42})}
 
     def declare(cls, prefix):
         declared.append((cls, prefix))
-        return PLANT if cls is PlantParams else build(SimParams, {"seed": 42})
+        return values[prefix]
 
     backend = create(declare, 50)
-    assert declared == [(PlantParams, "plant."), (SimParams, "sim.")]
-    assert backend.rig.params == PLANT and backend.rig.seed == 42
+    assert declared == [(PlantModelParams, "plant."), (DacParams, "dac."), (SimParams, "sim.")]
+    assert backend.rig.params == dataclasses.replace(PLANT, dac=dac) and backend.rig.seed == 42
+    assert backend.dac.params == dac == backend.rig.dac.params  # the plant's DAC is the rig-wide dac.*
+    backend.centre()
+    assert backend.held == (5.5,) * 2 and backend.held_codes == (Dac(dac).code(5.5),) * 2
     assert backend.period_ns == 20_000_000
     assert BACKENDS["sim"] == "spanmorph_ros.backends.sim"
 

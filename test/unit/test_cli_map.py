@@ -27,7 +27,7 @@ def test_json_default_mode_is_coupled(capsys):
     assert (data["span_pct"], data["mode"], data["clamped"]) == (50.0, "coupled_xy", False)
     tip = (data["x3_mm"], data["y3_mm"], data["theta3_deg"])
     assert tip == pytest.approx((350.0, 134.185, 85.383), abs=5e-4)
-    joints = data["joints_deg"]
+    joints = data["joints_deg"]  # derived by bisection in test/unit/test_kinematics.py
     assert (joints["shoulder"], joints["elbow"]) == pytest.approx((59.413, 120.341), abs=5e-4)
     assert joints["wrist"] == joints["elbow"] and data["fk_error_mm"] < 1e-9
 
@@ -98,6 +98,7 @@ HEAD = "/**:\n  ros__parameters:\n    "
 
 @pytest.mark.parametrize(("body", "message"), [
     (HEAD + "geometry: {a4: 0.1}\n", "geometry.a4: unknown key"),
+    (HEAD + "geometry: {unreachable: clamp}\n", "geometry.unreachable: unknown key"),  # removed: one policy
     (HEAD + "span_map: {domain_hi: 120}\n", "span_map.domain_hi: 120.0 is out of range"),
     (HEAD + "span_map: {domain_hi: 90}\n", "span_map.domain_lo: need bound_lo"),
     (HEAD + "geometry: 3\n", "geometry: expected a mapping (section), got 3"),

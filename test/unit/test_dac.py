@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from spanmorph_ros.core.config import ConfigError, build
-from spanmorph_ros.core.dac import Dac, DacCodeError, DacParams
+from spanmorph_ros.core.dac import Dac, DacCodeError, DacParams, load_dac_params
 
 
 def test_default_is_8_bits_over_0_to_10_volts():
@@ -97,3 +97,29 @@ def test_code_is_monotone(span, a, b):
     dac = Dac(DacParams(bits=bits, u_lo=lo, u_hi=hi))
     a, b = sorted((a, b))
     assert dac.code(a) <= dac.code(b)
+
+
+def test_encode_gives_a_consistent_command_and_check_refuses_the_rest():
+    dac = Dac(DacParams(u_lo=3.0, u_hi=7.0))
+    assert dac.encode(5.0) == (5.0, 128) and dac.encode(9.0) == (7.0, 255) and dac.encode(1.0) == (3.0, 0)
+    assert dac.centre == (5.0, 128)
+    for volts in (3.0, 4.321, 5.0, 6.999, 7.0):
+        assert dac.check(*dac.encode(volts)) == dac.code(volts)
+    tie = dac.volts(150) + dac.step / 2
+    assert dac.check(tie, 150) == 150 and dac.check(tie, 151) == 151  # a tie: both within half a step
+    with pytest.raises(DacCodeError, match=r"dac_counts 152 is .* not 5.3529 V: they differ by more than "
+                                           r"half a step \(7.84 mV\)"):
+        dac.check(dac.volts(150), 152)
+    with pytest.raises(DacCodeError, match="outside 0..255"):
+        dac.check(5.0, 256)
+
+
+def test_the_valve_centre_lies_in_the_dac_span_and_loads_from_the_rig_wide_section(tmp_path):
+    assert DacParams().valve_centre == 5.0
+    with pytest.raises(ConfigError, match=r"dac.valve_centre: must lie in the DAC span \[u_lo, u_hi\] = "
+                                          r"\[3, 7\] V, got 7.5 V"):
+        build(DacParams, {"u_lo": 3.0, "u_hi": 7.0, "valve_centre": 7.5}, prefix="dac.")
+    path = tmp_path / "rig.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    dac: {u_lo: 3.0, u_hi: 7.0, valve_centre: 4.5}\n")
+    assert load_dac_params(path) == DacParams(u_lo=3.0, u_hi=7.0, valve_centre=4.5)
+    assert Dac(load_dac_params(path)).centre == (4.5, Dac(DacParams(u_lo=3.0, u_hi=7.0)).code(4.5))

@@ -485,3 +485,15 @@ def test_bringup_prints_the_notes_before_it_starts_any_node(no_start, capsys):
     config = default_config().resolve()
     assert out[1] == f"[bringup] note: {config}: /**: not used by this graph's nodes: plant.*"
     assert len(no_start) == 1  # the trap stopped the first start, after the note
+
+
+def test_the_dac_and_the_valve_centre_are_one_rig_wide_section():
+    """Both backends (the board and the simulated plant) and joint_pid take the DAC and the centre
+    from the one ``dac.*`` group; the plant has no DAC of its own and the PID no centre."""
+    for backend in ("sim", "serial"):
+        names = set(NODE_PARAMETERS["valve_driver"].params(backend))
+        assert {"dac.bits", "dac.u_lo", "dac.u_hi", "dac.valve_centre"} <= names
+        assert not [n for n in names if n.startswith("plant.") and ".dac." in n]
+    pid = set(NODE_PARAMETERS["joint_pid"].params())
+    assert "dac.valve_centre" in pid and "pid.u_center" not in pid
+    assert "plant.shoulder.valve.u_centre" in rig_names()  # the simulated spool's null: a model fact

@@ -1,5 +1,6 @@
 """Forward/inverse kinematics of the 3-link wing (Table 1, docs/model.md §3-4)."""
 
+import cmath
 import math
 from dataclasses import replace
 
@@ -46,10 +47,43 @@ def test_worked_example_general_3r():
     assert back.theta3 == pytest.approx(tip.theta3, abs=1e-15)
 
 
+def coupled_by_bisection(x3, y3, kin):
+    """coupled_xy (theta0, theta1) [rad] for the tip (x3, y3) [m], by another route than inverse's.
+
+    With theta2 = theta1 the FK (module doc of core.kinematics) as complex numbers is
+    tip = e^(i theta0) (a1 + a3 + a2 e^(-i theta1)): |tip| depends on theta1 alone and falls
+    monotonically from a1 + a2 + a3 to |a1 + a3 - a2| over [0, pi], so theta1 is found by bisection
+    on it (not by the law of cosines), then theta0 = arg(tip) - arg(a1 + a3 + a2 e^(-i theta1)).
+    """
+    def chain(t1):
+        return kin.a1 + kin.a3 + kin.a2 * cmath.exp(-1j * t1)
+
+    tip = complex(x3, y3)
+    lo, hi = 0.0, math.pi
+    for _ in range(100):  # halves [0, pi] down to one float
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if abs(chain(mid)) > abs(tip) else (lo, mid)
+    t1 = (lo + hi) / 2
+    return cmath.phase(tip) - cmath.phase(chain(t1)), t1
+
+
+def test_coupled_xy_reference_angles_by_bisection():
+    """The coupled_xy angles of the 50 % worked example, 59.413 and 120.341 deg, from geometry alone.
+
+    test/unit/test_cli_map.py and test/graph/test_span_nodes.py use these values and cite this test.
+    """
+    tip = span_to_tip(50.0, MappingParams())
+    t0, t1 = coupled_by_bisection(tip.x3, tip.y3, COUPLED)
+    assert (math.degrees(t0), math.degrees(t1)) == pytest.approx((59.413, 120.341), abs=5e-4)
+    chain = 0.240 + 0.190 + 0.270 * cmath.exp(-1j * t1)  # Table 1: a1 + a3, a2 [m]
+    assert abs(complex(tip.x3, tip.y3) - cmath.exp(1j * t0) * chain) < 1e-12
+
+
 def test_worked_example_coupled_and_paper_literal():
     tip = span_to_tip(50.0, MappingParams())
     sol = inverse(tip.x3, tip.y3, tip.theta3, COUPLED)
-    assert [math.degrees(a) for a in sol.angles] == pytest.approx([59.413, 120.341, 120.341], abs=5e-4)
+    t0, t1 = coupled_by_bisection(tip.x3, tip.y3, COUPLED)
+    assert sol.angles == pytest.approx((t0, t1, t1), abs=1e-9)
     assert forward(*sol.angles, COUPLED).theta3 == pytest.approx(sol.shoulder, abs=1e-15)
     paper = inverse(tip.x3, tip.y3, tip.theta3, PAPER)
     assert paper.shoulder == tip.theta3 and paper.wrist == paper.elbow
@@ -106,7 +140,7 @@ def test_clamp_example_straight_wing():
                                                r"\[30.000, 510.000\] mm") as info:
         inverse(0.8, 0.0, 0.0, GENERAL)
     assert isinstance(info.value, ValueError) and info.value.target == (0.8, 0.0, 0.0)
-    sol = inverse(0.8, 0.0, 0.0, replace(GENERAL, unreachable="clamp"))
+    sol = inverse(0.8, 0.0, 0.0, GENERAL, clamp=True)
     assert sol.angles == (0.0, 0.0, 0.0) and sol.clamped
     tip = forward(*sol.angles, GENERAL)
     assert (tip.x3, tip.y3, tip.theta3) == (pytest.approx(0.7), 0.0, 0.0)
@@ -125,7 +159,7 @@ def test_inner_annulus_projection_keeps_direction(kin, point, rim, annulus):
     radius = math.hypot(*point)
     with pytest.raises(UnreachableError, match=rf"radius {radius * 1e3:.3f} mm is outside {annulus}"):
         inverse(*target, kin)
-    sol = inverse(*target, replace(kin, unreachable="clamp"))
+    sol = inverse(*target, kin, clamp=True)
     assert sol.clamped and sol.elbow == pytest.approx(math.pi, abs=1e-7)  # fully folded at the inner rim
     tip = forward(*sol.angles, kin)
     reached = (tip.x3, tip.y3) if kin is COUPLED else _wrist(tip)
@@ -135,7 +169,7 @@ def test_inner_annulus_projection_keeps_direction(kin, point, rim, annulus):
 
 
 def test_wrist_at_origin_clamps_into_limits():
-    sol = inverse(0.19, 0.0, 0.0, replace(GENERAL, unreachable="clamp"))
+    sol = inverse(0.19, 0.0, 0.0, GENERAL, clamp=True)
     assert sol.clamped and sol.shoulder == math.pi / 2  # outboard projection needs theta0 = 180 deg
     assert math.hypot(*_wrist(forward(*sol.angles, GENERAL))) == pytest.approx(0.030, abs=1e-12)
 
@@ -162,7 +196,7 @@ def test_every_joint_limit_edge_general_3r(index, side):
     outside = forward(*with_joint(index, edge + 1e-5 * outward), NARROW)
     with pytest.raises(UnreachableError, match=f"{NAMES[index]} = .* deg is outside"):
         inverse(outside.x3, outside.y3, outside.theta3, NARROW)
-    sol = inverse(outside.x3, outside.y3, outside.theta3, replace(NARROW, unreachable="clamp"))
+    sol = inverse(outside.x3, outside.y3, outside.theta3, NARROW, clamp=True)
     assert sol.clamped and sol.angles[index] == edge
     assert sol.angles == pytest.approx(with_joint(index, edge), abs=1e-9)
 
@@ -197,7 +231,7 @@ def test_coupled_limits_use_the_elbow_wrist_overlap(angles, flag):
             inverse(pose.x3, pose.y3, 0.0, LINKED)
     else:
         assert inverse(pose.x3, pose.y3, 0.0, LINKED).elbow == pytest.approx(t1, abs=1e-9)
-    sol = inverse(pose.x3, pose.y3, 0.0, replace(LINKED, unreachable="clamp"))
+    sol = inverse(pose.x3, pose.y3, 0.0, LINKED, clamp=True)
     assert sol.clamped is flag and sol.wrist == sol.elbow
     expected = (min(max(t0, 0.1), 1.4), min(max(t1, 0.3), 2.8))
     assert (sol.shoulder, sol.elbow) == pytest.approx(expected, abs=1e-9)
@@ -206,14 +240,14 @@ def test_coupled_limits_use_the_elbow_wrist_overlap(angles, flag):
 def test_paper_literal_shoulder_limit():
     with pytest.raises(UnreachableError, match=r"shoulder theta0 = 91.000 deg is outside \[0.000, 90.000\]"):
         inverse(0.3, 0.1, deg(91.0), PAPER)
-    sol = inverse(0.3, 0.1, deg(91.0), replace(PAPER, unreachable="clamp"))
+    sol = inverse(0.3, 0.1, deg(91.0), PAPER, clamp=True)
     assert sol.clamped and sol.shoulder == math.pi / 2
 
 
-@pytest.mark.parametrize("policy", ["error", "clamp"])
-def test_non_finite_target_raises(policy):
+@pytest.mark.parametrize("clamp", [False, True])
+def test_non_finite_target_raises(clamp):
     with pytest.raises(UnreachableError, match="not finite"):
-        inverse(math.nan, 0.1, 0.0, replace(GENERAL, unreachable=policy))
+        inverse(math.nan, 0.1, 0.0, GENERAL, clamp=clamp)
 
 
 def test_datum_angles():
@@ -224,6 +258,12 @@ def test_datum_angles():
 def _pose(*angles):
     pose = forward(*angles, GENERAL)
     return pose.x3, pose.y3, pose.theta3
+
+
+def test_the_unreachable_policy_is_no_geometry_parameter():
+    # one policy, one place: inverse_kinematics' unreachable_policy (inverse's clamp argument)
+    with pytest.raises(ConfigError, match="geometry.unreachable: unknown key"):
+        build(KinematicsParams, {"unreachable": "clamp"}, prefix="geometry.")
 
 
 @pytest.mark.parametrize(("values", "key"), [

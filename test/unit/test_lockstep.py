@@ -1,6 +1,7 @@
 """The lockstep contract's two sides, without ROS (spanmorph_ros.core.lockstep).
 
-StepGate: the plant waits on every active joint's answer to the current sample, matched by stamp.
+StepGate: the plant waits on every active joint's answer to the current sample, matched by stamp;
+its tally line (printed by valve_driver at exit) parses back with parse_tally.
 TargetPairing: a feedback is answered with the target of the previous feedback's tick, chosen by
 stamps alone, so the answer does not depend on whether the target or the feedback came first.
 """
@@ -10,7 +11,7 @@ from __future__ import annotations
 import pytest
 
 from spanmorph_ros.core.freshness import Freshness, State
-from spanmorph_ros.core.lockstep import StepGate, TargetPairing
+from spanmorph_ros.core.lockstep import StepGate, Tally, TargetPairing, parse_tally
 
 MS = 1_000_000
 
@@ -34,6 +35,49 @@ class TestStepGate:
         assert gate.stale() == ("shoulder", "elbow")
         assert (gate.steps, gate.stale_steps, gate.missed) == (2, 2, {"shoulder": 1, "elbow": 2})
         assert not gate.answered_once
+
+
+class TestTally:
+    def test_the_line_is_the_one_the_readme_quotes_and_parses_back(self):
+        gate = StepGate(("shoulder", "elbow"))
+        for k in range(1, 601):
+            gate.begin(k * 10 * MS)
+            gate.answer("shoulder", k * 10 * MS)
+            gate.answer("elbow", k * 10 * MS)
+        tally = gate.tally(6000 * MS)
+        assert tally.line() == "lockstep: 600 steps to sim time 6.000 s, 0 stale (shoulder 0, elbow 0)"
+        log = f"starting\n[valve_driver] {tally.line()}\n[INFO] shutdown\n"
+        assert parse_tally(log) == Tally(600, 6.0, 0, {"shoulder": 0, "elbow": 0}) == tally
+
+    def test_stale_steps_per_joint_and_the_sim_time_to_the_ms_round_trip(self):
+        gate = StepGate(("shoulder", "elbow"))
+        gate.begin(10 * MS)
+        gate.answer("shoulder", 10 * MS)
+        gate.stale()
+        gate.begin(20 * MS)
+        gate.stale()
+        line = gate.tally(1_234_567_891).line()
+        assert line == "lockstep: 2 steps to sim time 1.235 s, 2 stale (shoulder 1, elbow 2)"
+        assert parse_tally(line) == Tally(2, 1.235, 2, {"shoulder": 1, "elbow": 2})
+
+    def test_a_gate_without_joints_round_trips(self):
+        line = StepGate(()).tally(0).line()
+        assert line == "lockstep: 0 steps to sim time 0.000 s, 0 stale ()"
+        assert parse_tally(line) == Tally(0, 0.0, 0, {})
+
+    def test_a_log_without_the_line_gives_none(self):
+        assert parse_tally("") is None
+        assert parse_tally("[valve_driver] lockstep: at sim.end_time, holding; 0 stale steps\n") is None
+
+    @pytest.mark.parametrize("line", [
+        "lockstep: 600 steps to sim time 6.000 s, 0 stale",  # the per-joint counts cut off
+        "lockstep: 600 steps to sim time 6 s, 0 stale (shoulder 0, elbow 0)",  # not to the ms
+        "lockstep: 600 steps to sim time 6.000 s, 0 stale (shoulder 0, elbow)",
+        "lockstep: 600 steps to sim time 6.000 s, 0 stale (shoulder 0, elbow 0) and more",
+    ])
+    def test_a_malformed_tally_line_is_an_error_naming_it(self, line):
+        with pytest.raises(ValueError, match=r"^malformed lockstep tally line: '\[valve_driver\] lockstep: "):
+            parse_tally(f"before\n[valve_driver] {line}\nafter\n")
 
 
 class TestTargetPairing:

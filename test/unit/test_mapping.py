@@ -16,9 +16,11 @@ from spanmorph_ros.core.mapping import (
     MappingParams,
     SpanDomainError,
     chord_pct,
+    domain_span,
     hand_angle,
     span_from_x3,
     span_to_joints,
+    span_to_mode_tip,
     span_to_tip,
 )
 
@@ -75,6 +77,20 @@ def test_outside_domain_raises_or_clamps(x, edge):
 def test_non_finite_always_raises(x, params):
     with pytest.raises(SpanDomainError, match="not a finite number"):
         span_to_tip(x, params)
+    with pytest.raises(SpanDomainError, match="not a finite number"):
+        domain_span(x, params)
+
+
+@pytest.mark.parametrize(("x", "error", "clamp"), [(25.0, 25.0, 25.0), (50.0, 50.0, 50.0), (75.0, 75.0, 75.0),
+                                                   (25.0 - 1e-9, None, 25.0), (250.0, None, 75.0)])
+def test_domain_span_is_the_mapping_s_domain_check_alone(x, error, clamp):
+    # span_command and `spanmorph setpoint` check setpoints with it, computing no tip target
+    if error is None:
+        with pytest.raises(SpanDomainError, match=r"allowed \[25, 75\] %"):
+            domain_span(x, P)
+    else:
+        assert domain_span(x, P) == error == span_to_tip(x, P).span_pct
+    assert domain_span(x, CLAMP) == clamp == span_to_tip(x, CLAMP).span_pct
 
 
 def test_theta3_cap_only_when_asked():
@@ -87,6 +103,13 @@ def test_theta3_cap_only_when_asked():
 @given(st.floats(25.0, 75.0))
 def test_span_from_x3_inverts_the_x_scale(x):
     assert span_from_x3(span_to_tip(x, P).x3, P) == pytest.approx(x, rel=1e-14)
+
+
+@pytest.mark.parametrize(("mode", "capped"), [("coupled_xy", True), ("paper_literal", True),
+                                              ("general_3r", False)])
+def test_span_to_mode_tip_caps_theta3_in_linked_modes_only(mode, capped):
+    assert span_to_mode_tip(33.8, P, mode) == span_to_tip(33.8, P, limit_theta3=capped)
+    assert span_to_mode_tip(33.8, P, mode).theta3_limited is capped
 
 
 def test_span_to_joints_caps_theta3_in_linked_modes_only():

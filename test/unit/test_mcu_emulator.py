@@ -7,6 +7,7 @@ they wait for events or frames with bounded waits.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import queue
@@ -22,7 +23,7 @@ import serial
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from spanmorph_ros.core.dac import Dac
+from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.plant.rig import Rig, load_plant_params
 from spanmorph_ros.core.protocol import (
     Ack,
@@ -48,7 +49,7 @@ from spanmorph_ros.mcu.emulator import Board, BoardParams, Emulator, FaultParams
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig_6bar_20_10.yaml"
 PLANT = load_plant_params(CONFIG)
-DAC = Dac(PLANT.shoulder.valve.dac)  # 8 bits over 3-7 V, as both joints of the rig
+DAC = Dac(PLANT.dac)  # the rig-wide dac section: 8 bits over 3-7 V, for both valves
 CENTRE = (128, 128)  # DAC.code(5.0)
 REPO = Path(__file__).resolve().parents[2]
 
@@ -110,6 +111,20 @@ def test_boot_handshake_and_samples_at_the_rate_with_board_timestamps():
     assert ("hello", {"host_id": 0x12345678, "major": 1, "minor": 0, "accepted": True}) in host.events
 
 
+def test_the_board_dac_and_centre_are_the_rig_wide_dac_section():
+    dac = DacParams(u_lo=2.0, u_hi=8.0, valve_centre=5.5)
+    events: list = []
+    board = Board(Rig(dataclasses.replace(PLANT, dac=dac), seed=1), BoardParams(tx_buffer=1 << 16),
+                  Line(FaultParams(), random.Random(0)), lambda kind, data: events.append((kind, data)))
+    centre = Dac(dac).code(5.5)
+    assert centre == 149 and board.centre_counts == (centre, centre) == board.counts
+    board.boot(0.0)
+    while (t := board.next_deadline()) <= 0.05:
+        board.service(t)
+    assert board.rig.t > 0.0
+    assert [j.applied_v for j in board.rig.state.joints] == [Dac(dac).volts(centre)] * 2
+
+
 def test_set_valves_moves_the_plant_through_the_plant_dac():
     moved, held = Host(), Host()
     for h in (moved, held):
@@ -165,17 +180,16 @@ def test_a_late_service_runs_the_watchdog_at_its_own_time_between_the_samples():
     host.connect()
     host.send(SetValves((200, 60)), 0.0)  # fed at 0: the watchdog is due at 0.2 s
     host.run(0.15 + 1e-9)  # the samples up to 0.15 s
-    steps: list[tuple[float, ...]] = []
-    real_step = host.board.rig.step
+    steps: list[tuple[int, ...]] = []
+    real_step = host.board.rig.step_codes
 
-    def step(*volts: float, dt: float):
-        steps.append(volts)
-        return real_step(*volts, dt=dt)
+    def step_codes(*codes: int, dt: float):
+        steps.append(codes)
+        return real_step(*codes, dt=dt)
 
-    host.board.rig.step = step
+    host.board.rig.step_codes = step_codes
     host.board.service(0.23 + 1e-9)  # late: the samples of 0.16..0.23 s and the trip at 0.2 s
-    held, centre = (DAC.volts(200), DAC.volts(60)), (DAC.volts(128), DAC.volts(128))
-    assert steps == [held] * 4 + [centre] * 4  # 0.16..0.19 s held, 0.20..0.23 s centred
+    assert steps == [(200, 60)] * 4 + [CENTRE] * 4  # 0.16..0.19 s held, 0.20..0.23 s centred
     assert host.board.watchdog_trips == 1 and host.board.counts == CENTRE
     assert ("watchdog", {"silent_ms": 200.0, "timeout_ms": 200, "counts": [128, 128]}) in host.events
 

@@ -10,14 +10,15 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from spanmorph_ros.core.config import ConfigError, build
+from spanmorph_ros.core.dac import VALVE_CENTRE, DacParams
 from spanmorph_ros.core.pid import ANTIWINDUP, Pid, PidParams, PidState, PidTimeStepError
 
 DT = 0.01
 
 
-def make(**kw: object) -> Pid:
-    """A controller with explicit gains (defaults otherwise)."""
-    return Pid(PidParams(**kw))
+def make(u_center: float = 5.0, **kw: object) -> Pid:
+    """A controller with explicit gains (defaults otherwise) about valve centre ``u_center`` [V]."""
+    return Pid(PidParams(**kw), u_center)
 
 
 # --- parameters ---------------------------------------------------------------------------------
@@ -25,15 +26,15 @@ def make(**kw: object) -> Pid:
 def test_params_defaults_build_and_are_centred():
     p = build(PidParams, {})
     assert p == PidParams()
-    assert (p.u_min, p.u_center, p.u_max) == (3.0, 5.0, 7.0)
-    assert make().update(0.0, 0.0, DT) == 5.0
+    assert (p.u_min, p.u_max) == (3.0, 7.0)
+    assert Pid(p).u_center == VALVE_CENTRE == DacParams().valve_centre == 5.0  # the rig's, by default
+    assert Pid(p).update(0.0, 0.0, DT) == 5.0
 
 
 @pytest.mark.parametrize(("values", "key", "words"), [
     ({"kp": -1.0}, "kp", "[0, 1000] V/rad"),
     ({"u_max": 10.5}, "u_max", "[0, 10] V"),
     ({"u_min": 7.0, "u_max": 7.0}, "u_min", "below u_max"),
-    ({"u_min": 6.0, "u_max": 8.0}, "u_center", "[6, 8]"),
     ({"antiwindup": "clamp"}, "antiwindup", "one of back_calculation, conditional_integration, none"),
     ({"tau_d": math.nan}, "tau_d", "NaN"),
 ])
@@ -51,6 +52,20 @@ def test_pid_rejects_params_built_without_validation():
     with pytest.raises(ConfigError, match="u_min"):
         pid.set_params(PidParams(u_min=8.0, u_max=7.0))
     assert pid.params.kp == 3.0
+
+
+def test_the_centre_must_lie_in_the_output_range():
+    with pytest.raises(ConfigError, match=r"valve centre 5 V \(dac.valve_centre\).*\[6, 8\]") as exc:
+        Pid(PidParams(u_min=6.0, u_max=8.0))
+    assert exc.value.key == "u_center"
+    pid = make(u_center=4.0)
+    with pytest.raises(ConfigError, match="u_center"):
+        pid.set_params(pid.params, u_center=7.5)
+    with pytest.raises(ConfigError, match="u_center"):
+        pid.set_params(replace(pid.params, u_min=4.5))
+    assert pid.u_center == 4.0 and pid.params.u_min == 3.0  # nothing changed
+    pid.set_params(pid.params, u_center=6.0)
+    assert pid.u_center == 6.0 and pid.update(0.0, 0.0, DT) == 6.0
 
 
 # --- proportional, integral, feed-forward, limits -----------------------------------------------
@@ -364,23 +379,25 @@ finite = st.floats(allow_nan=False, allow_infinity=False)
 
 
 @st.composite
-def pid_params(draw: st.DrawFn) -> PidParams:
+def pid_params(draw: st.DrawFn) -> tuple[PidParams, float]:
+    """Parameters and a valve centre [V] within their output range."""
     lo, mid, hi = sorted(draw(st.floats(0.0, 10.0)) for _ in range(3))
     assume(lo < hi)
     return PidParams(
         kp=draw(st.floats(0.0, 1000.0)), ki=draw(st.floats(0.0, 1000.0)), kd=draw(st.floats(0.0, 100.0)),
-        tau_d=draw(st.floats(0.0, 10.0)), u_center=mid, u_min=lo, u_max=hi,
+        tau_d=draw(st.floats(0.0, 10.0)), u_min=lo, u_max=hi,
         i_max=draw(st.floats(0.0, 10.0)), antiwindup=draw(st.sampled_from(ANTIWINDUP)),
         t_track=draw(st.floats(1e-3, 100.0)), polarity=draw(st.sampled_from(("positive", "negative"))),
-    )
+    ), mid
 
 
 @settings(max_examples=200, deadline=None)
-@given(params=pid_params(),
+@given(drawn=pid_params(),
        steps=st.lists(st.tuples(finite, finite, finite, st.one_of(st.just(0.0), st.floats(1e-5, 10.0))),
                       min_size=1, max_size=30))
-def test_output_is_finite_and_within_limits_for_any_finite_input(params, steps):
-    pid = Pid(params)
+def test_output_is_finite_and_within_limits_for_any_finite_input(drawn, steps):
+    params, centre = drawn
+    pid = Pid(params, centre)
     for setpoint, measurement, feedforward, dt in steps:
         out = pid.update(setpoint, measurement, dt, feedforward)
         assert math.isfinite(out)

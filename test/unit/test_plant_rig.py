@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from spanmorph_ros.core.calibration import Potentiometer, PressureSensor
 from spanmorph_ros.core.config import ConfigError
+from spanmorph_ros.core.dac import Dac, DacParams, load_dac_params
 from spanmorph_ros.core.joints import ACTIVE_JOINTS, WRIST
 from spanmorph_ros.core.plant.integrate import SolverParams
 from spanmorph_ros.core.plant.rig import (
@@ -215,3 +216,38 @@ def test_solver_settings_that_would_be_inaccurate_are_rejected(tmp_path):
     radau = _write(tmp_path, "      shoulder:\n        valve: {flow_model: orifice}\n"
                              "      solver: {method: radau}\n")
     assert load_plant_params(radau).shoulder.valve.flow_model == "orifice"
+
+
+@pytest.mark.parametrize("name", RIG_FILES)
+def test_the_plant_dac_is_the_rig_wide_dac_section(name):
+    params = load_plant_params(CONFIG / name)
+    assert params.dac == load_dac_params(CONFIG / name)
+    assert params.dac == DacParams(bits=8, u_lo=3.0, u_hi=7.0, valve_centre=5.0)
+    assert Rig(params).dac.params == params.dac
+
+
+def test_the_plant_dac_comes_from_the_dac_section_and_plant_has_none(tmp_path):
+    path = tmp_path / "rig.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    dac: {bits: 6, u_lo: 2.0, u_hi: 8.0, valve_centre: 5.5}\n")
+    assert load_plant_params(path).dac == DacParams(bits=6, u_lo=2.0, u_hi=8.0, valve_centre=5.5)
+    path = _write(tmp_path, "      shoulder:\n        valve:\n          dac: {u_lo: 3.0}\n")
+    with pytest.raises(ConfigError, match="unknown key") as info:
+        load_plant_params(path)
+    assert info.value.key == "plant.shoulder.valve.dac"
+
+
+def test_step_codes_applies_the_code_as_it_is_and_step_quantises_once():
+    params = dataclasses.replace(PlantParams(), dac=DacParams(u_lo=3.0, u_hi=7.0))
+    dac = Dac(params.dac)
+    by_code, by_volts = quiet_rig(params), quiet_rig(params)
+    tie = dac.volts(150) + dac.step / 2  # step() rounds this up to code 151
+    assert by_code.step_codes(150, 100, dt=0.01).applied_v == (dac.volts(150), dac.volts(100))
+    assert by_volts.step(tie, dac.volts(100), dt=0.01).applied_v == (dac.volts(151), dac.volts(100))
+    by_code.reset()
+    by_volts.reset()
+    for _ in range(20):
+        a = by_code.step_codes(150, 100, dt=0.01)
+        b = by_volts.step(dac.volts(150), dac.volts(100), dt=0.01)  # on the grid: the same code
+        assert a == b
+    raw = by_code.step_codes(256, 101, dt=0.01)
+    assert raw.rejected == ("shoulder",) and raw.applied_v == (dac.volts(150), dac.volts(101))

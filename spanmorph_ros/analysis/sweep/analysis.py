@@ -24,6 +24,8 @@ from spanmorph_ros.core.sysid import (
     validate,
 )
 
+__all__ = ["BandResult", "JointResult", "PointResult", "analyse", "analyse_bag"]
+
 
 @dataclass(frozen=True)
 class PointResult:

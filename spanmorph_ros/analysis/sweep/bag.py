@@ -13,6 +13,8 @@ from spanmorph_ros.recording.errors import UnknownTopicError
 from spanmorph_ros.recording.reader import Bag
 from spanmorph_ros.ros.topics import JOINTS_STATE, VALVE_COMMAND
 
+__all__ = ["Recording", "SweepTopics", "read_bag"]
+
 
 @dataclass(frozen=True)
 class SweepTopics:

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from spanmorph_ros.analysis.sweep.options import SweepOptions
 from spanmorph_ros.core.sysid import InsufficientDataError, check_sampling
 
+__all__ = ["RunPlan", "plan", "settle_count"]
+
 
 @dataclass(frozen=True)
 class RunPlan:

@@ -6,7 +6,10 @@ import math
 from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param, section
+from spanmorph_ros.core.dac import VALVE_CENTRE
 from spanmorph_ros.core.sysid import Band, FitOptions, SysidError
+
+__all__ = ["DEG", "PAPER_BANDS", "PAPER_FREQS", "PAPER_VALIDATION", "SweepError", "SweepOptions"]
 
 PAPER_FREQS = (0.1, 0.5, 1.0, 3.0, 5.0, 7.0, 10.0, 15.0, 25.0, 50.0, 100.0)
 """The paper's sweep frequencies [rad/s] (Fig 8)."""
@@ -50,8 +53,9 @@ class SweepOptions:
     order: int = param(1, "band model order: 1 K/(tau s+1) as the paper, 2 K wn^2/(s^2+2 zeta wn s+wn^2)",
                        lo=1, hi=2)
     delay: bool = param(False, "fit a dead time in the band models")
-    u_centre: float = param(5.0, "valve centre subtracted from a recorded command (bag; the sim uses its "
-                            "valve's u_centre)", unit="V", lo=0.0, hi=10.0)
+    u_centre: float = param(VALVE_CENTRE, "valve centre subtracted from a recorded command (bag; default "
+                            "the default dac.valve_centre; the sim uses its valve's physical null "
+                            "u_centre)", unit="V", lo=0.0, hi=10.0)
     seed: int = param(0, "sensor-noise seed of the sim runs", lo=0, hi=2**31 - 1)
     fit: FitOptions = section(FitOptions, "time-domain fits")
 

@@ -15,6 +15,8 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+__all__ = ["plot_bode", "plot_validation"]
+
 
 def _figure(width: float, height: float) -> Figure:
     """A constrained-layout figure ``width`` x ``height`` [in] on the Agg canvas (no display needed)."""

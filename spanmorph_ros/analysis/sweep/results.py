@@ -12,6 +12,8 @@ from spanmorph_ros.analysis.sweep.analysis import BandResult, JointResult, Point
 from spanmorph_ros.analysis.sweep.options import DEG, SweepError, SweepOptions
 from spanmorph_ros.core.sysid import Band, Model
 
+__all__ = ["FORMAT", "MATRICES", "UNITS", "load_band_model", "to_json", "write_results"]
+
 FORMAT = "spanmorph-sysid/1"
 """``format`` of results.json."""
 UNITS = {"input": "valve voltage minus its centre [V]", "output": "joint angle [rad]",

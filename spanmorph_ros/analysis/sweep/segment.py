@@ -13,6 +13,8 @@ from spanmorph_ros.analysis.sweep.design import settle_count
 from spanmorph_ros.analysis.sweep.options import SweepError, SweepOptions
 from spanmorph_ros.core.sysid import Dataset, InsufficientDataError, check_sampling
 
+__all__ = ["read_bag_sweep", "segment"]
+
 
 def _upward_crossings(u: np.ndarray, t_start: np.ndarray, level: float) -> np.ndarray:
     """Times [s] the held input rises through 0, with hysteresis ``level`` [V] against chatter.

@@ -10,6 +10,8 @@ from spanmorph_ros.analysis.sweep.options import SweepOptions
 from spanmorph_ros.core.plant.rig import PlantParams
 from spanmorph_ros.core.sysid import Dataset
 
+__all__ = ["run_sim_sweep"]
+
 
 def run_sim_sweep(params: PlantParams, joints: Sequence[str], options: SweepOptions, workers: int = 2,
                   progress: Callable[[int, int], None] | None = None) -> dict[str, list[Dataset]]:

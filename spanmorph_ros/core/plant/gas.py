@@ -29,6 +29,10 @@ from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param
 
+__all__ = ["FLOW_MODELS", "Flow", "GasParams", "Phi", "cda_from_conductance", "conductance_from_cda",
+           "flow_scale", "iso6358_flow", "make_flow", "orifice_constants", "orifice_flow", "phi_of",
+           "series_conductance"]
+
 FLOW_MODELS = ("iso6358", "orifice")
 """Names of the flow functions (``ValveParams.flow_model``)."""
 

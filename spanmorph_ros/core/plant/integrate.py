@@ -29,6 +29,9 @@ import numpy as np
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.plant.joint import JointRhs
 
+__all__ = ["METHODS", "IntegrationError", "PlantError", "RadauReference", "Rosenbrock2", "SolverParams",
+           "Stepper", "explicit_rate_limit", "make_stepper"]
+
 METHODS = ("rosenbrock2", "radau")
 """Names of the steppers (``SolverParams.method``)."""
 

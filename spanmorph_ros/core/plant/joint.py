@@ -32,6 +32,8 @@ from spanmorph_ros.core.plant.gas import GasParams, conductance_from_cda, make_f
 from spanmorph_ros.core.plant.pam import PAM_TYPES, Muscle, PamParams
 from spanmorph_ros.core.plant.valve import LineParams, Valve, ValveParams
 
+__all__ = ["LIMITS", "ElbowParams", "JointModel", "JointParams", "JointRhs"]
+
 LIMITS = ("min", "max")
 """Which end stop a joint starts at (``JointParams.initial_limit``)."""
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param, section
 
+__all__ = ["MAGIC_ANGLE", "PAM_TYPES", "Dmsp10Params", "Muscle", "PamParams", "PamTypes"]
+
 PAM_TYPES = ("dmsp10", "dmsp20")
 """Muscle types the plant models (YAML sections ``plant.pam.<type>``)."""
 

@@ -2,10 +2,17 @@
 
 Public surface (the valve_driver's sim backend and the offline experiments use only this):
 
-* :class:`PlantParams` (YAML section ``plant``) and :func:`load_plant_params`;
+* :class:`PlantParams` (YAML section ``plant``, :class:`PlantModelParams`, and the rig-wide
+  ``dac`` section the valves are driven through) and :func:`load_plant_params`;
 * :class:`Rig`: ``Rig.from_params(params, seed)``; ``rig.step(u_shoulder, u_elbow, dt=...)`` ->
   :class:`RawSample` (ADC counts, as the microcontroller sends them); ``rig.run(u, dt, duration)``
   -> :class:`Trajectory` (sampled arrays); ``rig.state`` / ``rig.true_angles()`` (true values).
+
+Quantisation happens once on each path. :meth:`Rig.step` and :meth:`Rig.run` take command volts
+and quantise them with the DAC (the standalone plant: benches, tests, the offline sweep);
+:meth:`Rig.step_codes` takes DAC codes and applies them as they are (the valve_driver's sim
+backend, which holds the codes joint_pid quantised, and the board emulator, which holds the
+SET_VALVES counts).
 
 The wrist is linked to the elbow (theta2 = theta1) and has no actuator or sensor. Joint angles are
 the Table 1 angles theta [rad]; pressures in the public API are gauge [Pa].
@@ -15,13 +22,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from spanmorph_ros.core.config import ConfigError, build, param, read_ros_params, section, to_flat, unflatten
-from spanmorph_ros.core.dac import Dac
+from spanmorph_ros.core.dac import Dac, DacCodeError, DacParams, load_dac_params
 from spanmorph_ros.core.joints import ACTIVE_JOINTS, MUSCLES, muscle_names, with_wrist
 from spanmorph_ros.core.plant.gas import GasParams
 from spanmorph_ros.core.plant.integrate import (
@@ -36,7 +43,7 @@ from spanmorph_ros.core.plant.pam import PamTypes
 from spanmorph_ros.core.plant.sensors import SensorParams, SimulatedSensors
 from spanmorph_ros.core.plant.valve import InvalidCommand, check_command
 
-__all__ = ["IntegrationError", "InvalidCommand", "JointState", "PlantError",
+__all__ = ["IntegrationError", "InvalidCommand", "JointState", "PlantError", "PlantModelParams",
            "PlantParams", "PressureLimitError", "RawSample", "Rig", "RigState", "Trajectory",
            "load_plant_params"]
 
@@ -58,8 +65,8 @@ class PressureLimitError(PlantError):
 
 
 @dataclass(frozen=True)
-class PlantParams:
-    """Everything the simulated rig needs (YAML section ``plant`` under ``/**: ros__parameters``).
+class PlantModelParams:
+    """The physics of the simulated rig (YAML section ``plant`` under ``/**: ros__parameters``).
 
     Defaults describe the 6 bar rig: a DMSP-20 pair at the shoulder and a DMSP-10 pair at the elbow.
     """
@@ -105,14 +112,31 @@ class PlantParams:
                               f"{1.0 / rate:.2g} s or solver.method radau")
 
 
+@dataclass(frozen=True)
+class PlantParams(PlantModelParams):
+    """Everything the simulated rig needs: the physics (``plant``) and the DAC of every valve.
+
+    ``dac`` is the rig-wide ``dac`` section (``/**: ros__parameters: dac``), the one joint_pid and
+    the serial backend use: the plant has no DAC setting of its own.
+    """
+
+    dac: DacParams = section(DacParams, "the valves' DAC: the rig-wide dac section")
+
+    @classmethod
+    def of(cls, model: PlantModelParams, dac: DacParams) -> PlantParams:
+        """The plant ``model`` driven through ``dac``."""
+        return cls(**{f.name: getattr(model, f.name) for f in fields(PlantModelParams)}, dac=dac)
+
+
 def load_plant_params(path: str | Path) -> PlantParams:
-    """Read the ``plant`` section of a ROS params YAML file (``/**: ros__parameters: plant: ...``).
+    """Read the ``plant`` and the rig-wide ``dac`` sections of a ROS params YAML file (under ``/**``).
 
     Raises:
-        ConfigError: naming the file, the dotted key (``plant....``) and the allowed range.
+        ConfigError: naming the file, the dotted key (``plant....``, ``dac.*``) and the allowed range.
     """
     tree = read_ros_params(path)
-    return build(PlantParams, tree.get("plant", {}), prefix="plant.", source=path)
+    model = build(PlantModelParams, tree.get("plant", {}), prefix="plant.", source=path)
+    return PlantParams.of(model, load_dac_params(path))
 
 
 @dataclass(frozen=True)
@@ -130,7 +154,8 @@ class RawSample:
     applied_v: tuple[float, ...]
     """DAC voltage [V] applied to each valve during the period (quantised)."""
     rejected: tuple[str, ...] = ()
-    """Joints whose command was refused (NaN or outside 0-10 V); their last good command was held."""
+    """Joints whose command was refused (NaN or outside 0-10 V, or a code outside the DAC's range);
+    their last good command was held."""
 
 
 @dataclass(frozen=True)
@@ -221,7 +246,8 @@ class Rig:
         self._inv_tau = [1.0 / m.params.valve.tau for m in self._models]
         self._p_atm = params.gas.p_atm
         self._p_limit = [m.pam.p_max * (1.0 + params.pressure_margin) for m in self._models]
-        self._dacs = [Dac(m.params.valve.dac) for m in self._models]
+        self.dac = Dac(params.dac)
+        """The DAC of every valve (``params.dac``)."""
         self._sensors = SimulatedSensors(params.sensors, self.joint_names, seed)
         self.reset()
 
@@ -243,15 +269,16 @@ class Rig:
         self.t = 0.0
         self._y = [m.initial_state() for m in self._models]
         self._command = [m.params.valve.u_initial for m in self._models]
-        self._u_dac = [dac.quantise(u) for dac, u in zip(self._dacs, self._command, strict=True)]
+        self._u_dac = [self.dac.quantise(u) for u in self._command]
 
     @property
     def last_commands(self) -> tuple[float, ...]:
-        """The last accepted command per joint [V] (before quantisation)."""
+        """The last accepted command per joint [V] (before quantisation; after :meth:`step_codes`, the
+        output voltage of the code)."""
         return tuple(self._command)
 
     def step(self, *commands: float, dt: float) -> RawSample:
-        """Hold one command per joint [V] for ``dt`` [s], then read the sensors.
+        """Hold one command per joint [V], quantised by the DAC, for ``dt`` [s], then read the sensors.
 
         A command that is NaN, infinite or outside 0-10 V is refused: that valve keeps its last
         good command and the joint is named in ``RawSample.rejected``. Time always advances.
@@ -267,6 +294,28 @@ class Rig:
             try:
                 self._set_command(i, u)
             except InvalidCommand:
+                rejected.append(self.joint_names[i])
+        self._advance(dt)
+        return self.read(tuple(rejected))
+
+    def step_codes(self, *codes: int, dt: float) -> RawSample:
+        """Hold one DAC code per joint for ``dt`` [s] (its output, no further rounding), then read.
+
+        A code outside 0 .. 2^bits - 1 is refused as :meth:`step` refuses a command: that valve
+        keeps its last good code and the joint is named in ``RawSample.rejected``.
+
+        Raises:
+            TypeError: not one code per joint.
+            ValueError: ``dt`` is not a positive finite number.
+            PlantError: the state left the model's domain (see :class:`PressureLimitError`).
+        """
+        _check_dt(dt)
+        rejected = []
+        self._check_arity(codes)
+        for i, code in enumerate(codes):
+            try:
+                self._set_code(i, code)
+            except DacCodeError:
                 rejected.append(self.joint_names[i])
         self._advance(dt)
         return self.read(tuple(rejected))
@@ -359,7 +408,12 @@ class Rig:
     def _set_command(self, i: int, u: float) -> None:
         value = check_command(u, self.joint_names[i])
         self._command[i] = value
-        self._u_dac[i] = self._dacs[i].quantise(value)
+        self._u_dac[i] = self.dac.quantise(value)
+
+    def _set_code(self, i: int, code: int) -> None:
+        volts = self.dac.volts(code)  # DacCodeError outside the range
+        self._command[i] = volts
+        self._u_dac[i] = volts
 
     def _advance(self, dt: float) -> None:
         advance = self._stepper.advance

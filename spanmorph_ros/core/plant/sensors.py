@@ -24,6 +24,8 @@ from spanmorph_ros.core.calibration import (
 )
 from spanmorph_ros.core.config import param, section
 
+__all__ = ["SensorParams", "SimulatedSensors"]
+
 
 @dataclass(frozen=True)
 class SensorParams:

@@ -4,8 +4,10 @@ Signal path (docs/model.md §2.3):
 
 1. The command u_c [V] must be finite and within the MPYE's 0-10 V input [P]; otherwise it is
    refused (:class:`InvalidCommand`) and the caller keeps its last good command.
-2. The DAC (:class:`spanmorph_ros.core.dac.Dac`, section ``valve.dac``) clips it to [u_lo, u_hi]
-   and quantises it (8 bits: 255 steps, 39.2 mV over 10 V, 15.7 mV over 4 V).
+2. The DAC (:class:`spanmorph_ros.core.dac.Dac`, the rig-wide ``dac`` section, one for every
+   valve: :attr:`spanmorph_ros.core.plant.rig.PlantParams.dac`) clips it to [u_lo, u_hi] and
+   quantises it (8 bits: 255 steps, 39.2 mV over 10 V, 15.7 mV over 4 V), once: the plant applies
+   a code it is given as is (:meth:`~spanmorph_ros.core.plant.rig.Rig.step_codes`).
 3. The spool follows the quantised voltage with a first-order lag tau_v (the integrator carries
    the spool voltage u_v as a state).
 4. Spool position s = sigma (u_v - u_centre) / u_half_span in [-1, 1] (sigma = +1 for polarity
@@ -25,9 +27,11 @@ from __future__ import annotations
 import numbers
 from dataclasses import dataclass
 
-from spanmorph_ros.core.config import ConfigError, param, section
-from spanmorph_ros.core.dac import DacParams
+from spanmorph_ros.core.config import ConfigError, param
 from spanmorph_ros.core.plant.gas import FLOW_MODELS
+
+__all__ = ["POLARITIES", "U_MAX", "U_MIN", "InvalidCommand", "LineParams", "Valve", "ValveParams",
+           "check_command"]
 
 U_MIN = 0.0
 """Lowest command the MPYE accepts [V] (0-10 V input [P])."""
@@ -38,22 +42,24 @@ POLARITIES = ("normal", "reversed")
 
 
 class InvalidCommand(ValueError):
-    """A valve command is NaN, infinite or outside 0-10 V; the last good command stays applied."""
+    """A valve command is NaN, infinite or outside 0-10 V, or (``reason``) its DAC code does not fit
+    it; the last good command stays applied."""
 
-    def __init__(self, joint: str, value: float) -> None:
+    def __init__(self, joint: str, value: float, reason: str | None = None) -> None:
         self.joint = joint
         self.value = value
-        super().__init__(f"{joint} valve command {value!r} V refused: must be finite and within "
-                         f"[{U_MIN:g}, {U_MAX:g}] V; the last good command is held")
+        self.reason = reason
+        why = reason or f"must be finite and within [{U_MIN:g}, {U_MAX:g}] V"
+        super().__init__(f"{joint} valve command {value!r} V refused: {why}; the last good command is held")
 
-    def __reduce__(self) -> tuple[type, tuple[str, float]]:
+    def __reduce__(self) -> tuple[type, tuple[str, float, str | None]]:
         """Pickle by the constructor's arguments (the error crosses process pools)."""
-        return type(self), (self.joint, self.value)
+        return type(self), (self.joint, self.value, self.reason)
 
 
 @dataclass(frozen=True)
 class ValveParams:
-    """One MPYE-5-1/8-HF-010-B and its DAC (YAML section ``plant.<joint>.valve``)."""
+    """One MPYE-5-1/8-HF-010-B (YAML section ``plant.<joint>.valve``; its DAC is the rig-wide ``dac``)."""
 
     flow_model: str = param("iso6358", "flow function of the valve and line restrictions",
                             choices=FLOW_MODELS)
@@ -70,14 +76,15 @@ class ValveParams:
     exhaust_cda: float = param(4.0e-7, "series restriction Cd*A of the exhaust ports (silencers); 0 = "
                                "unrestricted [A]", unit="m^2", lo=0.0, hi=1e-4)
     tau: float = param(0.003, "spool first-order time constant tau_v [A]", unit="s", lo=1e-4, hi=1.0)
-    u_centre: float = param(5.0, "command of the spool centre (both ports closed)", unit="V",
+    u_centre: float = param(5.0, "the simulated spool's physical null: the voltage at which this valve's "
+                            "spool is centred (both ports closed), a model parameter of the real valve, "
+                            "not the centre the host commands (dac.valve_centre)", unit="V",
                             lo=U_MIN, hi=U_MAX)
     u_half_span: float = param(5.0, "command change from the centre to full spool stroke", unit="V",
                                lo=0.1, hi=10.0)
     polarity: str = param("normal", "normal: u above the centre feeds muscle A", choices=POLARITIES)
     u_initial: float = param(5.0, "command held before the first valid command (centre) [A]",
                              unit="V", lo=U_MIN, hi=U_MAX)
-    dac: DacParams = section(DacParams, "the 8-bit DAC that drives this valve")
 
     def validate(self) -> None:
         """Check orderings the per-field ranges cannot express."""
