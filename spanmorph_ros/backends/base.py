@@ -50,7 +50,7 @@ from spanmorph_ros.core.dac import Dac, DacCodeError
 from spanmorph_ros.core.plant.valve import InvalidCommand, check_command
 
 __all__ = ["BACKENDS", "Backend", "BackendHealth", "BackendStartError", "Declare", "HostTimedBackend",
-           "Level", "Sample", "UnknownValveError"]
+           "Level", "AdcSample", "UnknownValveError"]
 
 T = TypeVar("T")
 
@@ -77,7 +77,7 @@ class BackendHealth:
 
 
 @dataclass(frozen=True, slots=True)
-class Sample:
+class AdcSample:
     """One sample of every ADC channel, in the device's units (counts, microseconds)."""
 
     seq: int
@@ -116,7 +116,7 @@ class Declare(Protocol):
 
 
 class Backend(ABC):
-    """The rig as the valve_driver sees it: one valve per joint, a stream of :class:`Sample`.
+    """The rig as the valve_driver sees it: one valve per joint, a stream of :class:`AdcSample`.
 
     Args:
         joints: valve (= joint) names, in sample order.
@@ -205,7 +205,7 @@ class Backend(ABC):
         """
 
     @abstractmethod
-    def poll(self) -> list[Sample]:
+    def poll(self) -> list[AdcSample]:
         """The samples produced since the last call, oldest first."""
 
     @abstractmethod

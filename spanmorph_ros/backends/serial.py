@@ -4,7 +4,7 @@ One I/O thread owns the port. It opens it, sends 0x00 and HELLO (every ``hello_p
 HELLO_ACK that echoes this attempt's ``host_id``, checks the board's version and layout, sends
 CONFIGURE if the sample rate or watchdog differ from the board's defaults and waits for its ACK
 (100 ms, 3 retries), and then runs the session: every SAMPLE becomes one
-:class:`~spanmorph_ros.backends.base.Sample` (queued, then ``notify``), a changed held command is
+:class:`~spanmorph_ros.backends.base.AdcSample` (queued, then ``notify``), a changed held command is
 sent as SET_VALVES at once (exactly the ValveCommand's ``dac_counts``, checked against its volts
 with the ``dac.*`` parameters, the rig-wide section joint_pid quantises with, except that the code
 of ``dac.valve_centre``, the centre, goes out as the board's own centre count from its HELLO_ACK),
@@ -29,7 +29,7 @@ exits 1). Once started, faults never raise and never stop the thread; each one i
   SET_VALVES at all); HELLO is retried with the backoff, so a reflashed board is picked up.
 
 Shutdown (:meth:`SerialBackend.close`) writes a centre SET_VALVES before closing the port. The
-samples are the sim backend's :class:`~spanmorph_ros.backends.base.Sample`: ``seq`` counts on
+samples are the sim backend's :class:`~spanmorph_ros.backends.base.AdcSample`: ``seq`` counts on
 across sessions (the board restarts ``sample_seq`` at each HELLO), ``time_us`` is the board clock
 unwrapped within a session. Health values carry the frame counters (good, CRC, framing, resyncs,
 lost), sessions and reconnects, faults and the centre frames sent, the board's STATUS counters,
@@ -53,12 +53,12 @@ from dataclasses import dataclass
 import serial
 
 from spanmorph_ros.backends.base import (
+    AdcSample,
     Backend,
     BackendHealth,
     BackendStartError,
     Declare,
     Level,
-    Sample,
 )
 from spanmorph_ros.core.config import ConfigError, build, param
 from spanmorph_ros.core.dac import Dac, DacParams
@@ -90,7 +90,7 @@ from spanmorph_ros.core.protocol import (
     type_name,
     unwrap,
 )
-from spanmorph_ros.core.protocol import Sample as SampleMsg
+from spanmorph_ros.core.protocol import Sample as SampleFrame
 
 __all__ = ["CLOSE_TIMEOUT", "CONFIGURE_ATTEMPTS", "CONFIGURE_TIMEOUT", "DEFAULT_CONFIGURE", "IO_ERRORS",
            "LATENCY_WINDOW", "RECENT", "SILENCE_PERIODS", "LinkState", "SerialBackend", "SerialParams",
@@ -192,7 +192,7 @@ class SerialBackend(Backend):
         self.params = params
         self._configure = Configure(sample_rate, round(params.watchdog_timeout * 1000))
         self._applied = tuple(self.dac.volts(c) for c in self._centre)
-        self._queue: deque[tuple[int, Sample]] = deque()  # (arrival monotonic ns, sample)
+        self._queue: deque[tuple[int, AdcSample]] = deque()  # (arrival monotonic ns, sample)
         self._queued = False  # a notify for queued samples is outstanding (poll() clears it)
         self._latency: deque[int] = deque(maxlen=LATENCY_WINDOW)
         self._latency_cache: tuple[float, str, str] = (0.0, "-", "-")  # (computed at, p50, p99)
@@ -224,7 +224,7 @@ class SerialBackend(Backend):
         self._last_sample = 0.0
         self._raw_seq: int | None = None  # the board's sample_seq of the latest sample this session
         self._time_us: int | None = None
-        self._seq = 0  # the latest Sample.seq handed out
+        self._seq = 0  # the latest AdcSample.seq handed out
         self._error_at = self._trip_at = -RECENT
         self._centre_due = False  # a fault wants a centre SET_VALVES as the next frame written
         self._counters = dict.fromkeys(("samples", "samples_lost", "sessions", "faults", "centre_sent",
@@ -258,7 +258,7 @@ class SerialBackend(Backend):
             self._dirty = True
             self._wake()
 
-    def poll(self) -> list[Sample]:
+    def poll(self) -> list[AdcSample]:
         """The samples received since the last call, oldest first."""
         self._queued = False  # before draining: a sample queued after this gets its own notify
         out = []
@@ -501,7 +501,7 @@ class SerialBackend(Backend):
                 self._notes["last_bad_length"] = str(item)  # points at firmware: keep the first one
             return
         msg = item.msg
-        if isinstance(msg, SampleMsg):
+        if isinstance(msg, SampleFrame):
             self._on_sample(msg, now)
         elif isinstance(msg, (HelloAck, ForeignVersion)):
             self._on_hello_ack(port, msg, now)
@@ -514,7 +514,7 @@ class SerialBackend(Backend):
         elif isinstance(msg, Nack):
             self._on_nack(port, msg, now)
 
-    def _on_sample(self, msg: SampleMsg, now: float) -> None:
+    def _on_sample(self, msg: SampleFrame, now: float) -> None:
         if self._state not in (LinkState.CONFIGURING, LinkState.RUNNING):
             return  # from before this session's HELLO_ACK
         if len(msg.pots) != len(self.joints) or len(msg.pressures) != len(self.muscles):
@@ -525,7 +525,7 @@ class SerialBackend(Backend):
         self._counters["samples_lost"] += gap
         self._seq += 1 + gap
         self._time_us = msg.timestamp_us if self._time_us is None else unwrap(self._time_us, msg.timestamp_us)
-        self._queue.append((time.monotonic_ns(), Sample(self._seq, self._time_us, msg.pots, msg.pressures,
+        self._queue.append((time.monotonic_ns(), AdcSample(self._seq, self._time_us, msg.pots, msg.pressures,
                                                         self._applied)))
         self._counters["samples"] += 1
         self._last_sample = now

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from spanmorph_ros.backends.base import BackendHealth, Declare, HostTimedBackend, Level, Sample
+from spanmorph_ros.backends.base import AdcSample, BackendHealth, Declare, HostTimedBackend, Level
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.dac import DacParams
 from spanmorph_ros.core.plant.rig import PlantError, PlantModelParams, PlantParams, Rig
@@ -48,7 +48,7 @@ class SimBackend(HostTimedBackend):
         self.period_ns = round(1e9 / sample_rate)
         self._dt = self.period_ns * 1e-9
         self._seq = 0
-        self._queue: list[Sample] = []
+        self._queue: list[AdcSample] = []
         self._notify: Callable[[], None] | None = None
         self._cost = 0.0  # step cost [s] summed since the last health() call, and the count
         self._cost_max = 0.0
@@ -75,11 +75,11 @@ class SimBackend(HostTimedBackend):
         self._cost_max = max(self._cost_max, cost)
         self._steps += 1
         self._seq += 1
-        self._queue.append(Sample(seq=self._seq, time_us=self._seq * self.period_ns // 1000,
+        self._queue.append(AdcSample(seq=self._seq, time_us=self._seq * self.period_ns // 1000,
                                   pot_counts=raw.pot_counts, pressure_counts=raw.pressure_counts,
                                   applied_v=raw.applied_v))
 
-    def poll(self) -> list[Sample]:
+    def poll(self) -> list[AdcSample]:
         """The samples of the ticks since the last call."""
         out, self._queue = self._queue, []
         return out

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from spanmorph_ros.core.config import ConfigError, build, param, to_flat, unflatten
 from spanmorph_ros.core.dac import VALVE_CENTRE
 
-__all__ = ["ANTIWINDUP", "POLARITY", "Pid", "PidParams", "PidState", "PidTimeStepError", "check_centre"]
+__all__ = ["ANTIWINDUP", "POLARITY", "Pid", "PidParams", "PidSnapshot", "PidTimeStepError", "check_centre"]
 
 ANTIWINDUP = ("back_calculation", "conditional_integration", "none")
 """Names of the anti-windup strategies (``PidParams.antiwindup``)."""
@@ -101,8 +101,8 @@ def check_centre(u_center: float, u_min: float, u_max: float) -> None:
 
 
 @dataclass(frozen=True)
-class PidState:
-    """Snapshot of the last update (published as a PidState message).
+class PidSnapshot:
+    """Snapshot of the last update (published as a spanmorph_msgs/PidState message).
 
     ``error`` = setpoint - measurement [rad] (before polarity); ``p``, ``i``, ``d``,
     ``feedforward`` and ``output`` in V, ``i`` being the integral term the output used;
@@ -284,9 +284,9 @@ class Pid:
         return self._output
 
     @property
-    def state(self) -> PidState:
+    def state(self) -> PidSnapshot:
         """Snapshot of the last update (built on demand)."""
-        return PidState(
+        return PidSnapshot(
             error=self._sign * self._error, p=self._p, i=self._i_used, d=self._d, feedforward=self._ff,
             output=self._output, saturated=self._saturated, held=self._held,
         )

@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from spanmorph_ros.core.config import ConfigError, build, param
-from spanmorph_ros.core.plant.rig import PlantError, RawSample, Rig
+from spanmorph_ros.core.plant.rig import BoardSample, PlantError, Rig
 from spanmorph_ros.core.protocol import (
     DELIMITER,
     MAX_JOINTS,
@@ -255,7 +255,7 @@ class Board:
         self.counts = self.centre_counts
         self._period = 1.0 / DEFAULTS.sample_rate_hz
         self._schedule: tuple[float, int] | None = None  # (anchor, k): next sample at anchor + k period
-        self._last_raw: RawSample | None = None
+        self._last_raw: BoardSample | None = None
         self._plant_fault: str | None = None
         self._reset(0.0)
 

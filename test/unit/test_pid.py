@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.core.dac import VALVE_CENTRE, DacParams
-from spanmorph_ros.core.pid import ANTIWINDUP, Pid, PidParams, PidState, PidTimeStepError
+from spanmorph_ros.core.pid import ANTIWINDUP, Pid, PidParams, PidSnapshot, PidTimeStepError
 
 DT = 0.01
 
@@ -73,7 +73,7 @@ def test_the_centre_must_lie_in_the_output_range():
 def test_p_only_output():
     pid = make(kp=4.0, ki=0.0, kd=0.0)
     assert pid.update(0.5, 0.25, DT) == pytest.approx(6.0, abs=1e-12)
-    assert pid.state == PidState(error=0.25, p=1.0, i=0.0, d=0.0, feedforward=0.0, output=6.0,
+    assert pid.state == PidSnapshot(error=0.25, p=1.0, i=0.0, d=0.0, feedforward=0.0, output=6.0,
                                  saturated=False, held=False)
     assert pid.update(0.5, 0.25, DT, feedforward=-0.5) == pytest.approx(5.5, abs=1e-12)
 
@@ -367,7 +367,7 @@ def test_reset_clears_integral_and_history_but_keeps_fault_count():
     pid.reset()
     assert pid.integral == 0.0
     assert pid.update(0.0, 0.0, 0.0) == 5.0
-    assert pid.state == PidState(0.0, 0.0, 0.0, 0.0, 0.0, 5.0, False, False)
+    assert pid.state == PidSnapshot(0.0, 0.0, 0.0, 0.0, 0.0, 5.0, False, False)
     assert pid.update(0.0, 0.1, DT) == pytest.approx(5.0 - 10.0 * 0.1, abs=1e-12)  # P only: no I, no D
     assert (pid.state.i, pid.state.d) == (0.0, 0.0)
     assert pid.fault_count == 1

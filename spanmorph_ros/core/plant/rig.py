@@ -5,7 +5,7 @@ Public surface (the valve_driver's sim backend and the offline experiments use o
 * :class:`PlantParams` (YAML section ``plant``, :class:`PlantModelParams`, and the rig-wide
   ``dac`` section the valves are driven through) and :func:`load_plant_params`;
 * :class:`Rig`: ``Rig.from_params(params, seed)``; ``rig.step(u_shoulder, u_elbow, dt=...)`` ->
-  :class:`RawSample` (ADC counts, as the microcontroller sends them); ``rig.run(u, dt, duration)``
+  :class:`BoardSample` (ADC counts, as the microcontroller sends them); ``rig.run(u, dt, duration)``
   -> :class:`Trajectory` (sampled arrays); ``rig.state`` / ``rig.true_angles()`` (true values).
 
 Quantisation happens once on each path. :meth:`Rig.step` and :meth:`Rig.run` take command volts
@@ -43,8 +43,8 @@ from spanmorph_ros.core.plant.pam import PamTypes
 from spanmorph_ros.core.plant.sensors import SensorParams, SimulatedSensors
 from spanmorph_ros.core.plant.valve import InvalidCommand, check_command
 
-__all__ = ["IntegrationError", "InvalidCommand", "JointState", "PlantError", "PlantModelParams",
-           "PlantParams", "PressureLimitError", "RawSample", "Rig", "RigState", "Trajectory",
+__all__ = ["IntegrationError", "InvalidCommand", "JointTruth", "PlantError", "PlantModelParams",
+           "PlantParams", "PressureLimitError", "BoardSample", "Rig", "RigState", "Trajectory",
            "load_plant_params"]
 
 
@@ -140,7 +140,7 @@ def load_plant_params(path: str | Path) -> PlantParams:
 
 
 @dataclass(frozen=True)
-class RawSample:
+class BoardSample:
     """What the rig's microcontroller reports after a control period (ADC counts)."""
 
     t: float
@@ -159,7 +159,7 @@ class RawSample:
 
 
 @dataclass(frozen=True)
-class JointState:
+class JointTruth:
     """True state of one joint (SI; pressures gauge)."""
 
     name: str
@@ -184,9 +184,9 @@ class RigState:
     """True state of the rig at time ``t`` [s]."""
 
     t: float
-    joints: tuple[JointState, ...]
+    joints: tuple[JointTruth, ...]
 
-    def joint(self, name: str) -> JointState:
+    def joint(self, name: str) -> JointTruth:
         """The state of joint ``name``."""
         for j in self.joints:
             if j.name == name:
@@ -277,11 +277,11 @@ class Rig:
         output voltage of the code)."""
         return tuple(self._command)
 
-    def step(self, *commands: float, dt: float) -> RawSample:
+    def step(self, *commands: float, dt: float) -> BoardSample:
         """Hold one command per joint [V], quantised by the DAC, for ``dt`` [s], then read the sensors.
 
         A command that is NaN, infinite or outside 0-10 V is refused: that valve keeps its last
-        good command and the joint is named in ``RawSample.rejected``. Time always advances.
+        good command and the joint is named in ``BoardSample.rejected``. Time always advances.
 
         Raises:
             TypeError: not one command per joint.
@@ -298,11 +298,11 @@ class Rig:
         self._advance(dt)
         return self.read(tuple(rejected))
 
-    def step_codes(self, *codes: int, dt: float) -> RawSample:
+    def step_codes(self, *codes: int, dt: float) -> BoardSample:
         """Hold one DAC code per joint for ``dt`` [s] (its output, no further rounding), then read.
 
         A code outside 0 .. 2^bits - 1 is refused as :meth:`step` refuses a command: that valve
-        keeps its last good code and the joint is named in ``RawSample.rejected``.
+        keeps its last good code and the joint is named in ``BoardSample.rejected``.
 
         Raises:
             TypeError: not one code per joint.
@@ -320,10 +320,10 @@ class Rig:
         self._advance(dt)
         return self.read(tuple(rejected))
 
-    def read(self, rejected: tuple[str, ...] = ()) -> RawSample:
+    def read(self, rejected: tuple[str, ...] = ()) -> BoardSample:
         """Sample the sensors now without advancing time (draws fresh noise)."""
         p_atm = self._p_atm
-        return RawSample(
+        return BoardSample(
             t=self.t, joints=self.joint_names,
             pot_counts=self._sensors.pot_counts([m.theta_c + y[0] for m, y in zip(self._models, self._y,
                                                                                    strict=True)]),
@@ -392,7 +392,7 @@ class Rig:
         """The true state now (for tests and analysis; the hardware cannot see it)."""
         p_atm = self._p_atm
         return RigState(t=self.t, joints=tuple(
-            JointState(name=m.name, theta=m.theta_c + y[0], q=y[0], qdot=y[1], p_a=y[2] - p_atm,
+            JointTruth(name=m.name, theta=m.theta_c + y[0], q=y[0], qdot=y[1], p_a=y[2] - p_atm,
                        p_b=y[3] - p_atm, spool_v=y[4], applied_v=u)
             for m, y, u in zip(self._models, self._y, self._u_dac, strict=True)))
 
