@@ -2,7 +2,8 @@
 
 A thin adapter over ``spanmorph_ros.graph``: the arguments, the nodes and their parameters all come
 from its description (``ros2 launch spanmorph_ros rig.launch.py --show-args`` lists each argument
-with its description and choices), so the two front ends cannot disagree. Bringup's ``--sim-time``
+with its description and choices), so the two front ends start the same nodes with the same
+parameters (test/unit/test_launch_file.py compares them). Bringup's ``--sim-time``
 is ``sim_time:=true`` here, and so on. Arguments taking several values are one space-separated,
 shell-quoted string:
 

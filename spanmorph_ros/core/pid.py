@@ -64,7 +64,7 @@ class PidTimeStepError(ValueError):
 
 @dataclass(frozen=True)
 class PidParams:
-    """Gains, limits and anti-windup of one joint controller (YAML section ``controller``).
+    """Gains, limits and anti-windup of one joint controller (YAML section ``pid`` of ``joint_pid_<joint>``).
 
     Defaults are placeholders [A] (the paper gives no controller gains); tune per rig. The centre
     the output is taken about is not one of them: it is the rig's valve centre (:class:`Pid`).

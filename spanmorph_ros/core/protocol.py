@@ -787,7 +787,8 @@ def max_sample_rate(baudrate: int, n_pots: int = 2, n_pressures: int = 4,
 
 @dataclass(frozen=True)
 class LinkParams:
-    """Serial link settings the host requests (YAML section ``link`` of the valve driver)."""
+    """Serial link settings the host requests with CONFIGURE (built from the valve driver's ``serial.*``
+    parameters and its ``sample_rate``; no YAML section of its own)."""
 
     baudrate: int = param(115200, "UART baud rate (8N1)", unit="baud", lo=9600, hi=2_000_000)
     sample_rate_hz: int = param(100, "board sample rate requested with CONFIGURE", unit="Hz",
