@@ -24,6 +24,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -288,15 +289,7 @@ class Rig:
             ValueError: ``dt`` is not a positive finite number.
             PlantError: the state left the model's domain (see :class:`PressureLimitError`).
         """
-        _check_dt(dt)
-        rejected = []
-        for i, u in enumerate(self._check_arity(commands)):
-            try:
-                self._set_command(i, u)
-            except InvalidCommand:
-                rejected.append(self.joint_names[i])
-        self._advance(dt)
-        return self.read(tuple(rejected))
+        return self._hold(commands, self._set_command, InvalidCommand, dt)
 
     def step_codes(self, *codes: int, dt: float) -> BoardSample:
         """Hold one DAC code per joint for ``dt`` [s] (its output, no further rounding), then read.
@@ -309,13 +302,17 @@ class Rig:
             ValueError: ``dt`` is not a positive finite number.
             PlantError: the state left the model's domain (see :class:`PressureLimitError`).
         """
+        return self._hold(codes, self._set_code, DacCodeError, dt)
+
+    def _hold(self, values: Sequence[Any], accept: Callable[[int, Any], None], refused: type[Exception],
+              dt: float) -> BoardSample:
+        """Give each joint its value (``accept``; on ``refused`` it keeps its last), advance ``dt`` [s], read."""
         _check_dt(dt)
         rejected = []
-        self._check_arity(codes)
-        for i, code in enumerate(codes):
+        for i, value in enumerate(self._check_arity(values)):
             try:
-                self._set_code(i, code)
-            except DacCodeError:
+                accept(i, value)
+            except refused:
                 rejected.append(self.joint_names[i])
         self._advance(dt)
         return self.read(tuple(rejected))
