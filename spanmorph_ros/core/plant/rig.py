@@ -306,7 +306,7 @@ class Rig:
 
     def _hold(self, values: Sequence[Any], accept: Callable[[int, Any], None], refused: type[Exception],
               dt: float) -> BoardSample:
-        """Give each joint its value (``accept``; on ``refused`` it keeps its last), advance ``dt`` [s], read."""
+        """Give each joint its value (``accept``; ``refused``: keeps its last), advance ``dt`` [s], read."""
         _check_dt(dt)
         rejected = []
         for i, value in enumerate(self._check_arity(values)):
