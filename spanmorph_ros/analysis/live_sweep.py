@@ -263,58 +263,84 @@ def _connect(sup: Supervisor, node: Any, joint: str, live: LiveOptions) -> dict[
     return pubs
 
 
+class _ScheduledSender:
+    """Real time: one joint's sweep commands published on a fixed schedule of ``node``'s clock.
+
+    Each :meth:`send` waits for the next scheduled time (every ``dt`` from one ``dt`` after the
+    sender was made) and publishes there its command on ``joint`` and the centre
+    (``dac.valve_centre``) on every other active valve, all stamped with the scheduled time, so the
+    stamps are exactly ``dt`` apart whatever the publication jitter. A command sent more than
+    ``dt / 2`` after its scheduled time counts in :attr:`late`.
+
+    Args:
+        node: the rclpy node whose clock schedules (and stamps) the commands.
+        pubs: the ValveCommand publisher of each active joint.
+        joint: the swept joint.
+        dac: the host's DAC (the centre held on the other valves).
+        dt: the schedule's period [s].
+    """
+
+    def __init__(self, node: Any, pubs: dict[str, Any], joint: str, dac: Dac, dt: float) -> None:
+        from spanmorph_msgs.msg import ValveCommand
+
+        self.late = 0
+        """Sweep commands sent more than ``dt / 2`` after their scheduled time."""
+        self._clock = node.get_clock()
+        self._pubs = pubs
+        self._joint = joint
+        self._step = round(dt * 1e9)  # [ns]
+        centre_v, centre = dac.centre
+        self._held = {j: ValveCommand(valve=j, volts=centre_v, dac_counts=centre)
+                      for j in ACTIVE_JOINTS if j != joint}
+        self._next = self._clock.now().nanoseconds + self._step  # the next scheduled time [ns]
+
+    def send(self, command: Any | None) -> None:
+        """At the next scheduled time: ``command`` (a ValveCommand, if any) on the swept joint, the
+        centre on the others."""
+        from spanmorph_ros.ros.convert import ns_stamp
+
+        wait = self._next - self._clock.now().nanoseconds
+        if wait > 0:
+            time.sleep(wait * 1e-9)
+        elif -wait > self._step // 2 and command is not None:
+            self.late += 1
+        stamp = ns_stamp(self._next)
+        for j, msg in [*([(self._joint, command)] if command is not None else []), *self._held.items()]:
+            msg.header.stamp = stamp
+            self._pubs[j].publish(msg)
+        self._next += self._step
+
+
 def _drive(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple[float, int]], dac: Dac,
            live: LiveOptions, progress: Callable[[int, int], None] | None) -> tuple[int, int]:
-    """Real time: wait for the graph, then publish the sweep on ``joint`` and the centre on the others."""
+    """Real time: wait for the graph, then publish the sweep on ``joint`` and the centre on the others
+    (a :class:`_ScheduledSender`); ``(samples published, late ones)``."""
     import rclpy
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
     from spanmorph_msgs.msg import ValveCommand
 
     from spanmorph_ros.ros import dds
-    from spanmorph_ros.ros.convert import ns_stamp
 
     dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     node = Node("sysid_sweep")
     try:
-        pubs = _connect(sup, node, joint, live)
-        clock = node.get_clock()
-        step = round(options.dt * 1e9)
-        centre_v, centre = dac.centre
-        held = {j: ValveCommand(valve=j, volts=centre_v, dac_counts=centre)
-                for j in ACTIVE_JOINTS if j != joint}
+        sender = _ScheduledSender(node, _connect(sup, node, joint, live), joint, dac, options.dt)
         per_report = max(1, round(live.progress_period / options.dt))
         total = sum(n for _, n in steps)
-        late = 0
-        t_next = clock.now().nanoseconds + step
-
-        def publish(command: ValveCommand | None) -> None:
-            """At the next scheduled time: ``command`` (if any) on ``joint``, the centre on the others."""
-            nonlocal late, t_next
-            wait = t_next - clock.now().nanoseconds
-            if wait > 0:
-                time.sleep(wait * 1e-9)
-            elif -wait > step // 2 and command is not None:
-                late += 1
-            stamp = ns_stamp(t_next)
-            for j, msg in [*([(joint, command)] if command is not None else []), *held.items()]:
-                msg.header.stamp = stamp
-                pubs[j].publish(msg)
-            t_next += step
-
         done = 0
         for omega, n in steps:
             for k in range(n):
                 code = dac.code(options.offset + options.amplitude * math.sin(omega * k * options.dt))
-                publish(ValveCommand(valve=joint, volts=dac.volts(code), dac_counts=code))
+                sender.send(ValveCommand(valve=joint, volts=dac.volts(code), dac_counts=code))
                 done += 1
                 if done % per_report == 0 or done == total:
                     _check_alive(sup)
                     if progress is not None:
                         progress(done, total)
         for _ in range(math.ceil(live.tail / options.dt)):
-            publish(None)
-        return done, late
+            sender.send(None)
+        return done, sender.late
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

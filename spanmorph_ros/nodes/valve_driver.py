@@ -75,6 +75,7 @@ from spanmorph_ros.core.calibration import CountsOutOfRange, PressureParams, Pre
 from spanmorph_ros.core.config import ConfigError, iter_specs, param
 from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.core.lockstep import StepGate
+from spanmorph_ros.core.pacer import Pacer
 from spanmorph_ros.core.plant.valve import InvalidCommand
 from spanmorph_ros.ros.convert import ns_stamp, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
@@ -82,8 +83,8 @@ from spanmorph_ros.ros.params import bind, declare_choice
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, RIG_PRESSURE, RIG_RAW, VALVE_COMMAND
 
-__all__ = ["END_CLOCK_PERIOD", "HANDSHAKE_PERIOD", "MAX_CATCH_UP", "REFRESH_PERIOD", "SLOW_FRACTION", "U32",
-           "VALVE_STATES", "ClockParams", "DriverParams", "ValveDriver", "main"]
+__all__ = ["END_CLOCK_PERIOD", "HANDSHAKE_PERIOD", "REFRESH_PERIOD", "SLOW_FRACTION", "U32", "VALVE_STATES",
+           "ClockParams", "DriverParams", "ValveDriver", "main"]
 
 T = TypeVar("T")
 
@@ -95,9 +96,6 @@ END_CLOCK_PERIOD = 1.0
 """Wall time [s] between repeats of the end time on /clock while the plant holds at ``sim.end_time``."""
 REFRESH_PERIOD = 1.0
 """Steady-clock period of the diagnostic refresh and of the rate measurement [s]."""
-MAX_CATCH_UP = 10
-"""Most sample periods one wake-up of the sampling loop steps to catch up with its wall schedule;
-a larger backlog is dropped (the simulation then runs behind real time, reported as slow)."""
 SLOW_FRACTION = 0.9
 """A measured sample rate below this fraction of the configured one reports WARN."""
 U32 = 0xFFFF_FFFF
@@ -193,8 +191,8 @@ class ValveDriver(Node):
             self.backend.start(self._report_backend)
         else:  # a thread of the backend's notifies: hand over to the executor
             self.backend.start(self.create_guard_condition(self._service).trigger)
-        self._steps = 0  # host-timed backend: steps taken, and the schedule's (steady ns, steps) origin
-        self._anchor = (0, 0)
+        self._steps = 0  # host-timed backend: steps taken
+        self._pacer = Pacer(self._sim.period_ns) if self._sim is not None else None  # their wall schedule
         self._step_timer = self._start_stepping()
         self.create_timer(REFRESH_PERIOD, self._refresh, clock=self._steady)
         self.add_on_set_parameters_callback(self._refuse_read_only)  # after declaring: rclpy calls it then
@@ -242,14 +240,13 @@ class ValveDriver(Node):
 
     def _start_stepping(self) -> Any:
         """(Re)start the steady timer of the sampling loop (and command check), fresh schedule from now."""
-        self._anchor = (self._steady.now().nanoseconds, self._steps)
         if self._lockstep:
             if self._steps == 0 and not self._clock_params.lockstep_hold:
                 self._lockstep_step()
             return self.create_timer(HANDSHAKE_PERIOD, self._lockstep_check, clock=self._steady)
-        if self._sim is not None:
-            period = self._sim.period_ns * 1e-9 / self._factor()
-            return self.create_timer(period, self._step, clock=self._steady)
+        if self._pacer is not None:
+            self._pacer.start(self._steady.now().nanoseconds, self._steps, self._factor())
+            return self.create_timer(self._pacer.wall_period, self._step, clock=self._steady)
         return self.create_timer(1.0 / self._params.sample_rate, self._expire, clock=self._steady)
 
     def _factor(self) -> float:
@@ -294,16 +291,10 @@ class ValveDriver(Node):
     # --- sampling -------------------------------------------------------------------------------
 
     def _step(self) -> None:
-        """Take the host-timed backend's steps due by the wall schedule (catching up at most MAX_CATCH_UP)."""
-        sim = self._sim
-        assert sim is not None  # this timer runs only with a host-timed backend
-        now = self._steady.now().nanoseconds
-        wall0, steps0 = self._anchor
-        due = round((now - wall0) * self._factor() / sim.period_ns) - (self._steps - steps0)
-        if due > MAX_CATCH_UP:  # too far behind: give up the backlog, keep the schedule from now
-            due = MAX_CATCH_UP
-            self._anchor = (now, self._steps + due)
-        for _ in range(due):
+        """Take the host-timed backend's steps due by its wall schedule (:mod:`spanmorph_ros.core.pacer`: a
+        backlog beyond the catch-up bound is dropped, the simulation then runs behind, reported as slow)."""
+        assert self._pacer is not None  # this timer runs only with a host-timed backend
+        for _ in range(self._pacer.due(self._steady.now().nanoseconds, self._steps)):
             if self._ended():
                 return
             self._advance()
