@@ -16,13 +16,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
+import harness
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
-from harness import spin_until
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -45,56 +42,24 @@ BOUND = 0.2  # [s] stale input -> centred, issue 12 (timeout 0.1 s + one check p
 CENTRE = (128, 128)
 
 
-class Probe:
-    """A node on the wall clock that records diagnostics and valve commands with steady receive times."""
+class Probe(harness.Probe):
+    """A node on the wall clock (a harness :class:`~harness.Probe`: diagnostics with steady receive times)
+    that records valve commands with steady receive times and counts /clock messages."""
 
     def __init__(self, *nodes: Node) -> None:
-        self.node = Node("failsafe_probe")
-        self.executor = SingleThreadedExecutor()
-        for n in (self.node, *nodes):
-            self.executor.add_node(n)
-        self.diags: list[tuple[float, str, int, str, dict[str, str]]] = []  # (t, name, level, msg, values)
-        self.commands: list[tuple[float, ValveCommand]] = []
+        super().__init__("failsafe_probe", *nodes, spin_timeout=0.002)
+        self.commands = self.record(ValveCommand, "/valve/shoulder/command")
         self.clock_seen = 0
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
-        self.node.create_subscription(ValveCommand, "/valve/shoulder/command",
-                                      lambda m: self.commands.append((time.monotonic(), m)), 100)
-        self.node.create_subscription(Clock, "/clock", self._on_clock, 10)
-
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        now = time.monotonic()
-        for s in msg.status:
-            self.diags.append((now, s.name, s.level[0], s.message, {kv.key: kv.value for kv in s.values}))
+        self.subscribe(Clock, "/clock", self._on_clock, 10)
 
     def _on_clock(self, msg: Clock) -> None:
         self.clock_seen += 1
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 5.0,
-                   feed: Callable[[], None] | None = None) -> None:
-        spin_until(lambda: self.executor.spin_once(timeout_sec=0.002), done, timeout, feed)
-
-    def first(self, name: str, match: Callable[[int, str, dict[str, str]], bool],
-              after: float = 0.0) -> tuple[float, int, str, dict[str, str]] | None:
-        """The first diagnostic status ``name`` received after ``after`` that matches."""
-        return next(((t, lv, m, v) for t, n, lv, m, v in self.diags
-                     if n == name and t > after and match(lv, m, v)), None)
-
-    def wait_first(self, name: str, match: Callable[[int, str, dict[str, str]], bool],
-                   after: float = 0.0) -> tuple[float, int, str, dict[str, str]]:
-        """As :meth:`first`, spinning until there is one."""
-        self.spin_until(lambda: self.first(name, match, after) is not None)
-        return self.first(name, match, after)
-
     def keeps_reporting(self, name: str, since: float) -> None:
         """Status ``name`` comes at least twice more, a second or more apart (the steady 1 Hz timer)."""
-        self.spin_until(lambda: len([t for t, n, *_ in self.diags if n == name and t > since + 1.5]) >= 1,
-                        timeout=5.0)
-        times = [t for t, n, *_ in self.diags if n == name and t > since]
+        self.wait_reported(name, since + 1.5, timeout=5.0)
+        times = [s.rx for s in self.reported(name, since)]
         assert times[-1] - times[0] >= 1.0
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
 
 
 def sim_time() -> Parameter:
@@ -110,9 +75,9 @@ def test_joint_pid_on_sim_time_centres_on_stale_feedback_and_keeps_reporting(ros
     node = JointPid(parameter_overrides=params + ([] if case.endswith("run time") else [sim_time()]),
                     cli_args=["--ros-args", "-r", "__node:=joint_pid_shoulder"])
     probe = Probe(node)
-    target = probe.node.create_publisher(JointState, "/joints/target", 10)
-    state = probe.node.create_publisher(JointState, "/joints/state", 10)
-    clock = probe.node.create_publisher(Clock, "/clock", 10)
+    target = probe.publisher(JointState, "/joints/target", 10)
+    state = probe.publisher(JointState, "/joints/state", 10)
+    clock = probe.publisher(Clock, "/clock", 10)
     sent: list[float] = []
 
     def feed() -> None:
@@ -123,19 +88,19 @@ def test_joint_pid_on_sim_time_centres_on_stale_feedback_and_keeps_reporting(ros
         state.publish(joint_state(["shoulder", "elbow", "wrist"], [0.3, 1.0, 1.0], stamp=stamp))
         sent.append(time.monotonic())
     try:
-        probe.spin_until(lambda: any(c.volts != 5.0 for _, c in probe.commands[-3:]), feed=feed)
+        probe.spin_until(lambda: any(c.volts != 5.0 for _, c in probe.commands[-3:]), 5.0, feed)
         if case.endswith("run time"):
             assert node.set_parameters([sim_time()])[0].successful
             n = len(probe.commands)  # control goes on with the node clock at 0
-            probe.spin_until(lambda: len(probe.commands) >= n + 10, feed=feed)
+            probe.spin_until(lambda: len(probe.commands) >= n + 10, 5.0, feed)
             assert node.get_clock().now().nanoseconds == 0
         last = sent[-1]  # feeding (and /clock) stops
-        probe.spin_until(lambda: probe.commands[-1][0] > last and probe.commands[-1][1].volts == 5.0)
+        probe.spin_until(lambda: probe.commands[-1][0] > last and probe.commands[-1][1].volts == 5.0, 5.0)
         t, centre = next((t, c) for t, c in probe.commands if t > last and c.volts == 5.0)
         assert centre.dac_counts == 128 and t - last <= BOUND
         frozen = node.get_clock().now().nanoseconds
         assert (frozen == 0) == (case != "/clock stops")
-        _, _, message, _ = probe.wait_first("joint_pid_shoulder: control", lambda lv, m, v: lv == ERROR, last)
+        message = probe.wait_reported("joint_pid_shoulder: control", last, ERROR, timeout=5.0).message
         # feedback and target stop together: the first ERROR names the one that went stale first
         assert re.search(r"valve centred: /joints/(state|target) stale for", message), message
         probe.keeps_reporting("joint_pid_shoulder: control", last)
@@ -148,7 +113,7 @@ def test_joint_pid_on_sim_time_centres_on_stale_feedback_and_keeps_reporting(ros
 def test_potentiometer_publisher_on_sim_time_without_clock_reports_stale_samples(ros):
     node = PotentiometerPublisher(parameter_overrides=[sim_time()])
     probe = Probe(node)
-    raw = probe.node.create_publisher(RawSample, "/rig/raw", 10)
+    raw = probe.publisher(RawSample, "/rig/raw", 10)
     sent: list[float] = []
     name = "potentiometer_publisher: potentiometers"
 
@@ -156,10 +121,11 @@ def test_potentiometer_publisher_on_sim_time_without_clock_reports_stale_samples
         raw.publish(RawSample(joints=["shoulder", "elbow"], pot_counts=[300, 600]))
         sent.append(time.monotonic())
     try:
-        probe.spin_until(lambda: probe.first(name, lambda lv, m, v: lv == 0) is not None, feed=feed)
+        probe.spin_until(lambda: bool(probe.reported(name, level=0)), 5.0, feed)
         last = sent[-1]
-        t, _, message, _ = probe.wait_first(name, lambda lv, m, v: lv == ERROR, last)
-        assert message.startswith("no /rig/raw sample for") and t - last <= BOUND  # 0.1 s + a 20 Hz check
+        error = probe.wait_reported(name, last, ERROR, timeout=5.0)
+        assert error.message.startswith("no /rig/raw sample for")
+        assert error.rx - last <= BOUND  # 0.1 s + a 20 Hz check
         probe.keeps_reporting(name, last)
     finally:
         probe.close()
@@ -175,16 +141,12 @@ def driver(*params: str) -> subprocess.Popen:
                             start_new_session=True)
 
 
-def stop(proc: subprocess.Popen) -> int:
-    """SIGCONT, then SIGINT the process group; SIGKILL it after 10 s."""
+def stop(proc: subprocess.Popen) -> int | None:
+    """SIGCONT (a stopped group cannot act on SIGINT), then :func:`harness.stop` of the process group:
+    SIGINT, SIGKILL after 10 s; the exit code, None if it had to be killed."""
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGCONT)
-        os.killpg(proc.pid, signal.SIGINT)
-    try:
-        return proc.wait(timeout=10.0)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        return proc.wait()
+    return harness.stop(proc, group=True, grace=10.0)
 
 
 @pytest.fixture()
@@ -201,20 +163,21 @@ def sim_driver(ros):
 
 def test_valve_driver_on_sim_time_without_clock_centres_stale_commands_and_keeps_reporting(sim_driver):
     probe, _ = sim_driver
-    pub = probe.node.create_publisher(ValveCommand, "/valve/shoulder/command", 10)
+    pub = probe.publisher(ValveCommand, "/valve/shoulder/command", 10)
     sent: list[float] = []
     name = "valve_driver: valves"
 
     def feed() -> None:
         pub.publish(ValveCommand(valve="shoulder", volts=6.5, dac_counts=DAC.code(6.5)))
         sent.append(time.monotonic())
-    probe.spin_until(lambda: probe.first(name, lambda lv, m, v: v.get("shoulder.state") == "active")
-                      is not None, timeout=15.0, feed=feed)
+    active = lambda s: s.values.get("shoulder.state") == "active"
+    probe.spin_until(lambda: bool(probe.reported(name, where=active)), 15.0, feed)
     last = sent[-1]
-    centred = lambda lv, m, v: v["shoulder.state"] == "centred"
-    t, level, message, values = probe.wait_first(name, centred, last)
-    assert level == ERROR and values["shoulder.command_v"] == "5.0000" and t - last <= BOUND
-    assert "shoulder: centred, no valid command for" in message
+    centred = probe.wait_reported(name, last, where=lambda s: s.values["shoulder.state"] == "centred",
+                                  timeout=5.0)
+    assert centred.level == ERROR and centred.values["shoulder.command_v"] == "5.0000"
+    assert centred.rx - last <= BOUND
+    assert "shoulder: centred, no valid command for" in centred.message
     probe.keeps_reporting(name, last)
     assert probe.clock_seen == 0
 
@@ -234,14 +197,14 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
              "__node:=joint_pid_shoulder", "--params-file", str(CONFIG), "-p", "joint:=shoulder",
              "-p", "use_sim_time:=true"], cwd=REPO, start_new_session=True))
         probe = Probe()
-        target = probe.node.create_publisher(JointState, "/joints/target", 10)
-        state = probe.node.create_publisher(JointState, "/joints/state", 10)
+        target = probe.publisher(JointState, "/joints/target", 10)
+        state = probe.publisher(JointState, "/joints/state", 10)
 
         def feed() -> None:  # far below the target: the PID saturates at u_max = 7 V
             stamp = probe.node.get_clock().now().to_msg()
             target.publish(joint_state(["shoulder", "elbow"], [1.5, 1.0], stamp=stamp))
             state.publish(joint_state(["shoulder", "elbow", "wrist"], [0.2, 1.0, 1.0], stamp=stamp))
-        probe.spin_until(lambda: emulator.state().counts == (255, 128), timeout=20.0, feed=feed)
+        probe.spin_until(lambda: emulator.state().counts == (255, 128), 20.0, feed)
         trips = emulator.state().watchdog_trips  # a host held up by load before this may have tripped it
         os.killpg(procs[1].pid, sig)  # the PID hangs (or dies) with the valve open
         stopped = time.monotonic()

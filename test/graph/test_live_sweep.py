@@ -32,6 +32,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from harness import stop
+
 from spanmorph_ros.cli import main
 from spanmorph_ros.core.lockstep import parse_tally
 from spanmorph_ros.recording.reader import Bag
@@ -51,17 +53,6 @@ def _points(out: Path) -> dict[float, dict]:
     return {p["omega_rad_per_s"]: p for p in doc["joints"]["shoulder"]["points"]}
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    """Stop the sweep if it still runs: SIGINT first, so that it stops its graph, then SIGKILL."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def _stamps(bag: Path, topic: str) -> list[int]:
     """The distinct header stamps [ns] of ``topic`` in ``bag``, ascending."""
     with Bag(bag) as b:
@@ -78,7 +69,7 @@ def test_live_sim_sweep_matches_the_offline_sweep(tmp_path):
                              text=True, capture_output=True, stdin=subprocess.DEVNULL, timeout=60.0)
         out, err = proc.communicate(timeout=120.0)
     finally:
-        _stop(proc)
+        stop(proc, signal.SIGINT, grace=15.0)  # if it still runs: SIGINT first, so that it stops its graph
     assert ref.returncode == 0, ref.stderr
     assert proc.returncode == 0, out + err
     for name in ("results.json", "bode.png", "validation.png"):

@@ -26,9 +26,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
+from harness import Probe, Status, stop
 from spanmorph_msgs.msg import RawSample, WingTarget
 from std_msgs.msg import Float64
 
@@ -41,6 +39,8 @@ TOLERANCE = 1.0  # [% span], as test_closed_loop.SPAN_TOL
 SETTLE = 9.0  # [s], as test_closed_loop.SETTLE + 1 s
 SETTLED_SAMPLES = 50  # consecutive /wing/measured inside the tolerance (0.5 s at 100 Hz)
 CENTRE = [128, 128]
+BACKEND = "valve_driver: backend"
+"""The valve driver's backend status."""
 SILENCE_FAULT = re.compile(r"link lost: no SAMPLE for \d+\.\d{3} s; valves centred; retrying \(attempt \d+\)")
 """The backend's ERROR status for a link fault that is a SAMPLE silence (a stall on either side)."""
 
@@ -72,14 +72,9 @@ class Child:
                 assert left > 0, f"no such line in time; last lines: {self.lines[-5:]}"
                 self._cond.wait(left)
 
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            return self.proc.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            return self.proc.wait()
+    def stop(self) -> int | None:
+        """:func:`harness.stop`: SIGINT, SIGKILL after 10 s; the exit code, None if it had to be killed."""
+        return stop(self.proc, grace=10.0)
 
 
 class Board(Child):
@@ -105,14 +100,15 @@ class Board(Child):
         self.proc.stdin.write(spec + "\n")
         self.proc.stdin.flush()
 
-    def stop(self) -> int:
+    def stop(self) -> int | None:
         if self.proc.poll() is None:
             self.fault("quit")
         return super().stop()
 
 
-class Probe:
-    """The tester node: setpoints out; /wing/measured, /rig/raw and the valve driver's diagnostics in.
+class RigProbe(Probe):
+    """The tester node (harness :class:`Probe`): setpoints out; /wing/measured, /rig/raw and the
+    diagnostics in.
 
     Everything is kept with its header stamp (the valve driver's clock: a sample's stamp travels to
     /wing/measured), so the tests judge timing by stamps and by the board's clock (``mcu_time_us``)
@@ -120,17 +116,12 @@ class Probe:
     """
 
     def __init__(self) -> None:
-        self.node = Node("serial_rig_probe")
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
+        super().__init__("serial_rig_probe", spin_timeout=0.01)
         self.measured: list[tuple[int, float]] = []  # (stamp ns, span_pct) of /wing/measured
         self.board_us: dict[int, int] = {}  # /rig/raw: stamp ns -> mcu_time_us (the board's clock)
-        self.diags: dict[str, list[tuple[int, str, dict[str, str]]]] = {}
-        self.stamps: dict[str, list[int]] = {}  # the header stamp [ns] of each entry of diags
-        self.setpoint = self.node.create_publisher(Float64, "/span/setpoint", 10)
-        self.node.create_subscription(WingTarget, "/wing/measured", self._on_measured, 1000)
-        self.node.create_subscription(RawSample, "/rig/raw", self._on_raw, 1000)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+        self.setpoint = self.publisher(Float64, "/span/setpoint", 10)
+        self.subscribe(WingTarget, "/wing/measured", self._on_measured, 1000)
+        self.subscribe(RawSample, "/rig/raw", self._on_raw, 1000)
 
     def _on_measured(self, msg: WingTarget) -> None:
         self.measured.append((stamp_ns(msg.header.stamp), msg.span_pct))
@@ -138,39 +129,18 @@ class Probe:
     def _on_raw(self, msg: RawSample) -> None:
         self.board_us[stamp_ns(msg.header.stamp)] = msg.mcu_time_us
 
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        for s in msg.status:
-            values = {kv.key: kv.value for kv in s.values}
-            self.diags.setdefault(s.name, []).append((s.level[0], s.message, values))
-            self.stamps.setdefault(s.name, []).append(stamp_ns(msg.header.stamp))
-
-    def spin_until(self, done: Callable[[], bool], timeout: float = 10.0, what: str = "condition") -> None:
-        deadline = time.monotonic() + timeout
-        while not done():
-            assert time.monotonic() < deadline, f"{what} not reached within {timeout:g} s"
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def backend(self, node: str = "valve_driver") -> tuple[int, str, dict[str, str]]:
-        """The latest backend status of ``node``."""
-        self.spin_until(lambda: bool(self.diags.get(f"{node}: backend")), what=f"{node} backend diagnostics")
-        return self.diags[f"{node}: backend"][-1]
-
-    def wait_backend(self, match: Callable[[int, str, dict[str, str]], bool], node: str = "valve_driver",
-                     timeout: float = 30.0) -> tuple[int, str, dict[str, str]]:
-        name = f"{node}: backend"
-        seen = len(self.diags.get(name, []))
-        self.spin_until(lambda: any(match(*s) for s in self.diags.get(name, [])[seen:]), timeout,
-                        f"{node} backend status")
-        return next(s for s in self.diags[name][seen:] if match(*s))
+    def backend(self) -> Status:
+        """The valve driver's latest backend status (a wait for the first)."""
+        self.wait_reported(BACKEND, timeout=10.0)
+        return self.reported(BACKEND)[-1]
 
     def sessions_since(self, stamp: int) -> list[int]:
         """Stamps [ns] of the valve driver's first status in each session that began after ``stamp``."""
-        name = "valve_driver: backend"
         seen, starts = None, []
-        for at, (_, _, values) in zip(self.stamps.get(name, []), self.diags.get(name, []), strict=True):
-            sessions = int(values["sessions"])
-            if at > stamp and seen is not None and sessions > seen:
-                starts.append(at)
+        for status in self.reported(BACKEND):
+            sessions = int(status.values["sessions"])
+            if status.stamp > stamp and seen is not None and sessions > seen:
+                starts.append(status.stamp)
             seen = sessions if seen is None else max(seen, sessions)
         return starts
 
@@ -182,7 +152,7 @@ class Probe:
         command, and again at the first status of each new session (a link fault recovered: the
         valves were centred meanwhile, tracking starts over). ``timeout`` is a wall-clock wait only.
         """
-        self.spin_until(lambda: self.setpoint.get_subscription_count() >= 1, what="span_command")
+        self.wait_matched([self.setpoint], timeout=10.0, what="span_command")
         commanded = self.node.get_clock().now().nanoseconds
         self.setpoint.publish(Float64(data=span))
         verdict: dict[str, object] = {}
@@ -198,14 +168,14 @@ class Probe:
             for at, board_us, m in samples:
                 if board_us - samples[0][1] > SETTLE * 1e6:  # past SETTLE of board time, not settled:
                     verdict["late"] = samples  # late, unless a link fault came first, which a status
-                    statuses = self.stamps.get("valve_driver: backend", [])  # after this sample tells
-                    return bool(statuses) and statuses[-1] > at and not self.faulted()
+                    statuses = self.reported(BACKEND)  # after this sample tells
+                    return bool(statuses) and statuses[-1].stamp > at and not self.faulted()
                 run = run + 1 if abs(m - span) <= TOLERANCE else 0
                 if run >= SETTLED_SAMPLES:
                     verdict["settled"] = m
                     return True
             return False
-        self.spin_until(judged, timeout, f"span settled at {span} +- {TOLERANCE} % (or late)")
+        self.spin_until(judged, timeout, what=f"span settled at {span} +- {TOLERANCE} % (or late)")
         if "settled" not in verdict:
             samples = verdict["late"]
             recent = [round(m, 2) for *_, m in samples[-SETTLED_SAMPLES:]]
@@ -215,12 +185,8 @@ class Probe:
 
     def faulted(self) -> bool:
         """The valve driver's latest backend status reports a link fault (no session)."""
-        statuses = self.diags.get("valve_driver: backend", [])
-        return bool(statuses) and statuses[-1][0] == 2
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
+        statuses = self.reported(BACKEND)
+        return bool(statuses) and statuses[-1].level == 2
 
 
 @pytest.fixture(scope="module")
@@ -238,12 +204,12 @@ def graph(ros, tmp_path_factory):
     board = Board(link)
     bringup = Child([sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--serial", str(link),
                      "--config", str(CONFIG)])
-    probe = Probe()
+    probe = RigProbe()
     try:
         up = bringup.wait_line(lambda line: "up: /valve_driver (pid" in line, timeout=60.0)
         bringup.wait_line(lambda line: "all nodes up" in line, timeout=60.0)
         pid = int(re.search(r"pid (\d+)", up).group(1))
-        probe.spin_until(lambda: probe.backend()[0] == 0, 60.0, "the serial session")
+        probe.spin_until(lambda: probe.backend().level == 0, 60.0, what="the serial session")
         yield board, bringup, probe, pid
     finally:
         probe.close()
@@ -283,21 +249,21 @@ def test_closed_loop_over_serial_tracks_40_then_60_percent(graph):
     centre the valves and reconnect as designed (test_a_stall_..., test_an_unplug_...). Checked
     instead: each fault is such a silence ('no SAMPLE for ...'), each ended in a new session (faults
     <= reconnects: see ``recovered``; the link OK at the end), and tracking holds except across them
-    (Probe.track opens its window again at each new session). A held-up host thread is no fault at all
+    (RigProbe.track opens its window again at each new session). A held-up host thread is no fault at all
     (test_a_host_io_thread_held_up_...). The counters are taken from the first status after the
     graph is up.
     """
     board, bringup, probe, pid = graph
-    name = "valve_driver: backend"
-    before = probe.wait_backend(lambda level, message, values: True)[2]  # a fresh status, not the last seen
-    since = len(probe.diags[name])
+    before = probe.wait_reported(BACKEND, time.monotonic(), timeout=30.0).values  # fresh, not the last seen
+    since = time.monotonic()
     for span in (40.0, 60.0):
         assert probe.track(span) == pytest.approx(span, abs=TOLERANCE)
-    level, message, values = probe.wait_backend(lambda lv, m, v: lv == 0, timeout=30.0)  # recovered, no WARN
+    last = probe.wait_reported(BACKEND, time.monotonic(), level=0, timeout=30.0)  # recovered, no WARN
+    message, values = last.message, last.values
     assert message.startswith("board 0x454d5531 (protocol 1.0) on ")
     new = {key: int(values[key]) - int(before[key])
            for key in ("samples", "faults", "reconnects", "crc_errors", "framing_errors")}
-    faults = {m for lv, m, _ in probe.diags[name][since:] if lv == 2}
+    faults = {s.message for s in probe.reported(BACKEND, since, level=2)}
     assert new["samples"] > 0 and new["faults"] <= new["reconnects"], f"{new} {values}"
     assert (new["crc_errors"], new["framing_errors"]) == (0, 0), f"{new} {values}"
     assert all(SILENCE_FAULT.fullmatch(m) for m in faults), f"{faults} {values}"
@@ -305,30 +271,22 @@ def test_closed_loop_over_serial_tracks_40_then_60_percent(graph):
 
 def test_one_percent_corrupt_bytes_are_counted_and_the_loop_still_tracks(graph):
     board, bringup, probe, pid = graph
-    before = probe.backend()[2]
+    before = probe.backend().values
     board.fault("corrupt=0.01")
     try:
         assert probe.track(45.0) == pytest.approx(45.0, abs=TOLERANCE)
-        _, _, values = probe.wait_backend(lambda lv, m, v: host_errors(v) >= host_errors(before) + 10
-                                          and board_errors(v) > board_errors(before))  # both directions
+        values = probe.wait_reported(BACKEND, time.monotonic(), timeout=30.0,
+                                     where=lambda s: host_errors(s.values) >= host_errors(before) + 10
+                                     and board_errors(s.values) > board_errors(before)).values  # both ways
         assert int(values["resyncs"]) > int(before["resyncs"])
     finally:
         board.fault("corrupt=0")
     assert alive(bringup, pid)
 
 
-def since_status(probe: Probe, index: int, match: Callable[[int, str, dict[str, str]], bool],
-                 timeout: float = 30.0) -> tuple[int, str, dict[str, str]]:
-    """The first backend status of the valve driver from entry ``index`` on that matches (a wait)."""
-    name = "valve_driver: backend"
-    probe.spin_until(lambda: any(match(*s) for s in probe.diags.get(name, [])[index:]), timeout,
-                     "valve_driver backend status")
-    return next(s for s in probe.diags[name][index:] if match(*s))
-
-
-def recovered(probe: Probe, before: dict[str, str], index: int, values: dict[str, str]) -> list[str]:
+def recovered(probe: RigProbe, before: dict[str, str], since: float, values: dict[str, str]) -> list[str]:
     """Check that every link fault since ``before`` ended in a new session (by ``values``, a later
-    status); returns the ERROR messages seen from status entry ``index`` on.
+    status); returns the ERROR messages received after ``since`` [s, monotonic].
 
     A fault can take more than one session: a board held up past ``serial.hello_period`` (0.5 s)
     answers each repeated HELLO of the attempt, and each answer restarts its session (spec §8.2).
@@ -336,7 +294,7 @@ def recovered(probe: Probe, before: dict[str, str], index: int, values: dict[str
     faults = int(values["faults"]) - int(before["faults"])
     reconnects = int(values["reconnects"]) - int(before["reconnects"])
     assert 1 <= faults <= reconnects and values["state"] == "running", f"{before} -> {values}"
-    return [m for lv, m, _ in probe.diags["valve_driver: backend"][index:] if lv == 2]
+    return [s.message for s in probe.reported(BACKEND, since, level=2)]
 
 
 def test_a_stall_centres_on_the_first_frame_after_the_fault_and_control_resumes(graph):
@@ -350,8 +308,8 @@ def test_a_stall_centres_on_the_first_frame_after_the_fault_and_control_resumes(
     other faults meanwhile must be SAMPLE silences that the link recovered from.
     """
     board, bringup, probe, pid = graph
-    before = probe.backend()[2]
-    index = len(probe.diags["valve_driver: backend"])
+    before = probe.backend().values
+    since = time.monotonic()
     board.fault("stall=500")
     stalled = board.wait_event("stall")
     end = board.wait_event("stall_end", after=stalled["t"])
@@ -360,10 +318,11 @@ def test_a_stall_centres_on_the_first_frame_after_the_fault_and_control_resumes(
     assert [e["type"] for e in rx[-2:]] == ["SET_VALVES", "HELLO"] and rx[-2]["counts"] == CENTRE, rx
     centre = re.compile(rf"SET_VALVES \[128, 128\] seq {rx[-2]['seq']}, first frame after: no SAMPLE for "
                         r"(\d+\.\d{3}) s")
-    _, _, values = since_status(probe, index, lambda lv, m, v: lv == 0 and centre.fullmatch(v["last_centre"]))
+    values = probe.wait_reported(BACKEND, since, level=0, timeout=30.0,
+                                 where=lambda s: centre.fullmatch(s.values["last_centre"]) is not None).values
     silence = float(centre.fullmatch(values["last_centre"]).group(1))
     assert 0.2 <= silence < 0.5, values["last_centre"]  # never early; judged during the stall
-    errors = recovered(probe, before, index, values)
+    errors = recovered(probe, before, since, values)
     assert all(SILENCE_FAULT.fullmatch(m) for m in errors), errors
     released = board.wait_event("released", after=hello["t"])
     assert released["t"] - end["t"] < 2.0  # control resumes
@@ -380,11 +339,12 @@ def test_an_unplug_then_replug_resumes_control_within_2_s_without_a_restart(grap
     scheduler about 1 s. Other faults meanwhile must be SAMPLE silences that the link recovered from.
     """
     board, bringup, probe, pid = graph
-    before = probe.backend()[2]
-    index = len(probe.diags["valve_driver: backend"])
+    before = probe.backend().values
+    since = time.monotonic()
     board.fault("unplug=1000")
     unplugged = board.wait_event("unplug")
-    _, message, _ = since_status(probe, index, lambda lv, m, v: lv == 2 and m.startswith("cannot open"))
+    message = probe.wait_reported(BACKEND, since, level=2, timeout=30.0,
+                                  where=lambda s: s.message.startswith("cannot open")).message
     assert "a centre SET_VALVES will be the first frame" in message
     replug = board.wait_event("port", after=unplugged["t"])
     first = board.wait_event("rx", after=replug["t"])
@@ -392,10 +352,10 @@ def test_an_unplug_then_replug_resumes_control_within_2_s_without_a_restart(grap
     hello = board.wait_event("hello", after=replug["t"])
     released = board.wait_event("released", after=hello["t"])
     assert released["t"] - replug["t"] < 2.0
-    _, _, values = since_status(probe, index, lambda lv, m, v: lv == 0
-                                and "first frame after reopening" in v["last_centre"])
+    reopened = lambda s: "first frame after reopening" in s.values["last_centre"]
+    values = probe.wait_reported(BACKEND, since, level=0, where=reopened, timeout=30.0).values
     assert values["last_centre"].startswith("SET_VALVES [128, 128] seq ")
-    errors = recovered(probe, before, index, values)
+    errors = recovered(probe, before, since, values)
     unplug = ("link lost: read error", "link lost: write error", "cannot flush", "cannot open")
     assert all(SILENCE_FAULT.fullmatch(m) or m.startswith(unplug) for m in errors), errors
     assert probe.track(40.0) == pytest.approx(40.0, abs=TOLERANCE)
@@ -426,16 +386,17 @@ def test_bad_configuration_is_a_clear_error_and_a_retry_loop_never_a_crash(ros, 
                             "-p", f"serial.port:={port}", *extra])
                for name, port, extra in [("vd_baud", wrong_baud.path, ["-p", "serial.baudrate:=250000"]),
                                          ("vd_version", old_firmware.path, [])]}
-    probe = Probe()
+    probe = RigProbe()
     try:
-        _, message, _ = probe.wait_backend(lambda lv, m, v: lv == 2, node="vd_version")
+        message = probe.wait_reported("vd_version: backend", time.monotonic(), level=2, timeout=30.0).message
         assert message.startswith("the board speaks protocol 2.0, host 1.0: no session; retrying (attempt")
-        _, message, _ = probe.wait_backend(lambda lv, m, v: lv == 2 and "baud" in m, node="vd_baud")
+        message = probe.wait_reported("vd_baud: backend", time.monotonic(), level=2, timeout=30.0,
+                                      where=lambda s: "baud" in s.message).message
         assert re.fullmatch(rf"no valid frame from {wrong_baud.path} at 250000 baud in 2\.0 s \(\d+ bytes "
                             r"received, all rejected\): is serial.baudrate the board's rate\?; retrying "
                             r"\(attempt \d+\)", message), message
-        probe.wait_backend(lambda lv, m, v: int(re.search(r"attempt (\d+)\)$", m).group(1)) >= 3,
-                           node="vd_version")  # it keeps retrying
+        probe.wait_reported("vd_version: backend", time.monotonic(), timeout=30.0,  # it keeps retrying
+                            where=lambda s: int(re.search(r"attempt (\d+)\)$", s.message).group(1)) >= 3)
         assert all(d.proc.poll() is None for d in drivers.values())  # none crashed
     finally:
         probe.close()
