@@ -84,8 +84,15 @@ class Probe:
         self.diagnostics: Any = None
         """The /diagnostics subscription (None without ``diagnostics``), for :meth:`wait_matched`."""
         if diagnostics:
-            self.diagnostics = self.node.create_subscription(DiagnosticArray, "/diagnostics",
-                                                             self._on_diagnostics, 100)
+            self.watch_diagnostics()
+
+    def watch_diagnostics(self, depth: int = 100) -> Any:
+        """Record /diagnostics into :attr:`statuses` (done at once unless ``diagnostics=False``); the
+        subscription. The executor takes ready subscriptions in creation order: a subclass that
+        needs, say, a command recorded before the status reporting it creates that one first."""
+        self.diagnostics = self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                                         self._on_diagnostics, depth)
+        return self.diagnostics
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         rx, stamp = time.monotonic(), stamp_ns(msg.header.stamp)
@@ -148,6 +155,10 @@ class Probe:
         return [s for s in self.statuses
                 if (s.name.startswith(name) if prefix else s.name == name) and s.rx > since
                 and (level is None or s.level == level) and (where is None or where(s))]
+
+    def latest(self, name: str) -> Status | None:
+        """The newest status named ``name``, None before the first (O(1) for a recent one: for polls)."""
+        return next((s for s in reversed(self.statuses) if s.name == name), None)
 
     def wait_reported(self, name: str, since: float = -math.inf, level: int | None = None,
                       where: Callable[[Status], bool] | None = None, prefix: bool = False,

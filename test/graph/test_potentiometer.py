@@ -28,7 +28,7 @@ NAME = "potentiometer_publisher"
 RAD_PER_COUNT = math.pi / 1023
 
 
-class Rig(Probe):
+class PotProbe(Probe):
     """A tester node that publishes /rig/raw and records /joints/state and our diagnostics."""
 
     def __init__(self, node: Node | None) -> None:
@@ -65,32 +65,32 @@ class Rig(Probe):
         return self.diags[-1].level if self.diags else None
 
 
-def make_rig(**params: object) -> tuple[Rig, PotentiometerPublisher]:
+def make_probe(**params: object) -> tuple[PotProbe, PotentiometerPublisher]:
     node = PotentiometerPublisher(parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    return Rig(node), node
+    return PotProbe(node), node
 
 
 @pytest.fixture()
 def unfiltered(ros):
-    rig, node = make_rig(**{"filter.velocity_tau": 0.0})
-    yield rig
-    rig.close()
+    probe, node = make_probe(**{"filter.velocity_tau": 0.0})
+    yield probe
+    probe.close()
     node.destroy_node()
 
 
 def test_counts_become_radians_with_the_wrist_equal_to_the_elbow(unfiltered):
-    rig = unfiltered
-    t0 = rig.publish([256, 512])
-    rig.spin_until(lambda: len(rig.states) == 1)
-    s = rig.states[0]
+    probe = unfiltered
+    t0 = probe.publish([256, 512])
+    probe.spin_until(lambda: len(probe.states) == 1)
+    s = probe.states[0]
     assert s.name == ["shoulder", "elbow", "wrist"]
     assert list(s.position) == pytest.approx([256 * RAD_PER_COUNT, 512 * RAD_PER_COUNT, 512 * RAD_PER_COUNT],
                                              rel=1e-15)
     assert list(s.velocity) == [0.0, 0.0, 0.0]
     assert stamp_ns(s.header.stamp) == t0
-    rig.publish([246, 532], t0 + 10_000_000)  # 10 ms later
-    rig.spin_until(lambda: len(rig.states) == 2)
-    s = rig.states[1]
+    probe.publish([246, 532], t0 + 10_000_000)  # 10 ms later
+    probe.spin_until(lambda: len(probe.states) == 2)
+    s = probe.states[1]
     assert list(s.position) == pytest.approx([246 * RAD_PER_COUNT, 532 * RAD_PER_COUNT, 532 * RAD_PER_COUNT])
     assert list(s.velocity) == pytest.approx([-1000 * RAD_PER_COUNT, 2000 * RAD_PER_COUNT,
                                               2000 * RAD_PER_COUNT])  # 10 and 20 counts in 10 ms
@@ -98,59 +98,60 @@ def test_counts_become_radians_with_the_wrist_equal_to_the_elbow(unfiltered):
 
 
 def test_calibration_parameters_apply(ros):
-    rig, node = make_rig(**{"calibration.shoulder.offset_counts": 1000.0, "calibration.shoulder.sign": -1,
+    probe, node = make_probe(**{"calibration.shoulder.offset_counts": 1000.0, "calibration.shoulder.sign": -1,
                             "calibration.shoulder.counts_per_rad": 300.0,
                             "calibration.elbow.counts_per_rad": 300.0,
                             "calibration.elbow.offset_counts": 12.0})
     try:
-        rig.publish([700, 312])
-        rig.spin_until(lambda: len(rig.states) == 1)
-        assert list(rig.states[0].position) == pytest.approx([1.0, 1.0, 1.0])
+        probe.publish([700, 312])
+        probe.spin_until(lambda: len(probe.states) == 1)
+        assert list(probe.states[0].position) == pytest.approx([1.0, 1.0, 1.0])
         assert not node.set_parameters([Parameter("calibration.elbow.sign", value=0)])[0].successful
         assert node.set_parameters([Parameter("calibration.elbow.offset_counts", value=312.0)])[0].successful
-        rig.publish([700, 312])
-        rig.spin_until(lambda: len(rig.states) == 2)
-        assert list(rig.states[1].position) == pytest.approx([1.0, 0.0, 0.0])
+        probe.publish([700, 312])
+        probe.spin_until(lambda: len(probe.states) == 2)
+        assert list(probe.states[1].position) == pytest.approx([1.0, 0.0, 0.0])
     finally:
-        rig.close()
+        probe.close()
         node.destroy_node()
 
 
 def test_reading_outside_the_adc_range_is_nan_and_warns(unfiltered):
-    rig = unfiltered
-    rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
-    rig.publish([1024, 200])
-    rig.spin_until(lambda: rig.level() == WARN and math.isnan(rig.states[-1].position[0]))
-    assert rig.states[-1].position[1] == pytest.approx(200 * RAD_PER_COUNT)
-    last = rig.diags[-1]
+    probe = unfiltered
+    probe.feed_until(lambda: probe.level() == OK, feed=[100, 200])
+    probe.publish([1024, 200])
+    probe.spin_until(lambda: probe.level() == WARN and math.isnan(probe.states[-1].position[0]))
+    assert probe.states[-1].position[1] == pytest.approx(200 * RAD_PER_COUNT)
+    last = probe.diags[-1]
     assert "shoulder: ADC reading 1024 outside 0..1023" in last.message
     assert last.values["invalid_readings"] == "1"
 
 
 def test_rail_reading_warns(ros):
-    rig, node = make_rig(**{"calibration.rail_margin_counts": 5})
+    probe, node = make_probe(**{"calibration.rail_margin_counts": 5})
     try:
-        rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
-        rig.feed_until(lambda: rig.level() == WARN, feed=[100, 1020])
-        assert "elbow: reading 1020 at an ADC rail" in rig.diags[-1].message
-        assert rig.states[-1].position[1] == pytest.approx(1020 * RAD_PER_COUNT)  # still published
+        probe.feed_until(lambda: probe.level() == OK, feed=[100, 200])
+        probe.feed_until(lambda: probe.level() == WARN, feed=[100, 1020])
+        assert "elbow: reading 1020 at an ADC rail" in probe.diags[-1].message
+        assert probe.states[-1].position[1] == pytest.approx(1020 * RAD_PER_COUNT)  # still published
     finally:
-        rig.close()
+        probe.close()
         node.destroy_node()
 
 
 def test_samples_stopping_raise_error_and_resuming_clears_it(ros):
-    rig, node = make_rig(**{"raw_rate_window": 0.2})
+    probe, node = make_probe(**{"raw_rate_window": 0.2})
     try:
-        rig.spin_until(lambda: rig.level() == WARN)
-        assert rig.diags[-1].message == "waiting for /rig/raw"
-        rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
-        rig.spin_until(lambda: rig.level() == ERROR)
-        assert "no /rig/raw sample for" in rig.diags[-1].message and "timeout 0.1 s" in rig.diags[-1].message
-        rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
-        assert rig.diags[-1].message.endswith(" Hz")
+        probe.spin_until(lambda: probe.level() == WARN)
+        assert probe.diags[-1].message == "waiting for /rig/raw"
+        probe.feed_until(lambda: probe.level() == OK, feed=[100, 200])
+        probe.spin_until(lambda: probe.level() == ERROR)
+        message = probe.diags[-1].message
+        assert "no /rig/raw sample for" in message and "timeout 0.1 s" in message
+        probe.feed_until(lambda: probe.level() == OK, feed=[100, 200])
+        assert probe.diags[-1].message.endswith(" Hz")
     finally:
-        rig.close()
+        probe.close()
         node.destroy_node()
 
 
@@ -160,24 +161,25 @@ MALFORMED_RAW = {"2 joints, 1 count": (("shoulder", "elbow"), [100]),
 
 @pytest.mark.parametrize("case", MALFORMED_RAW.keys())
 def test_a_malformed_sample_is_refused_whole_and_a_stream_of_them_is_no_sample(unfiltered, case):
-    rig = unfiltered
+    probe = unfiltered
     joints, counts = MALFORMED_RAW[case]
-    rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
-    n = len(rig.states)
-    rig.feed_until(lambda: rig.level() == ERROR, feed=counts, joints=joints)  # only malformed ones now
-    message = rig.diags[-1].message
+    probe.feed_until(lambda: probe.level() == OK, feed=[100, 200])
+    n = len(probe.states)
+    probe.feed_until(lambda: probe.level() == ERROR, feed=counts, joints=joints)  # only malformed ones now
+    message = probe.diags[-1].message
     assert message.startswith("no /rig/raw sample for")
     assert message.endswith(f"; malformed sample: {len(joints)} joints, {len(counts)} counts; refused")
-    assert len(rig.states) <= n + 1  # nothing published for them (one good sample may have been in flight)
-    rig.feed_until(lambda: rig.level() == OK, feed=[100, 200])
+    assert len(probe.states) <= n + 1  # nothing published for them (one good sample may have been in flight)
+    probe.feed_until(lambda: probe.level() == OK, feed=[100, 200])
 
 
 def test_unknown_joint_warns_and_is_skipped(unfiltered):
-    rig = unfiltered
-    rig.publish([100, 200, 300], joints=("shoulder", "elbow", "tail"))
-    rig.spin_until(lambda: rig.states and rig.level() == WARN and "waiting" not in rig.diags[-1].message)
-    assert rig.states[-1].name == ["shoulder", "elbow", "wrist"]
-    assert rig.diags[-1].message == "joint 'tail' has no calibration; skipped"
+    probe = unfiltered
+    probe.publish([100, 200, 300], joints=("shoulder", "elbow", "tail"))
+    probe.spin_until(lambda: probe.states and probe.level() == WARN
+                     and "waiting" not in probe.diags[-1].message)
+    assert probe.states[-1].name == ["shoulder", "elbow", "wrist"]
+    assert probe.diags[-1].message == "joint 'tail' has no calibration; skipped"
 
 
 def test_process_publishes_one_state_per_raw_sample_at_100_hz(ros):
@@ -194,31 +196,31 @@ def test_process_publishes_one_state_per_raw_sample_at_100_hz(ros):
     """
     proc = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.nodes.potentiometer_publisher",
                              "--ros-args", "-r", f"__node:={NAME}"], start_new_session=True)
-    rig = None
+    probe = None
     try:
-        rig = Rig(None)
-        rig.feed_until(lambda: rig.states, timeout=60.0, feed=[0, 0])  # until the node hears us
-        rig.spin_until(lambda: any(d.level == OK for d in rig.diags), timeout=20.0)  # then stale: no feed
+        probe = PotProbe(None)
+        probe.feed_until(lambda: probe.states, timeout=60.0, feed=[0, 0])  # until the node hears us
+        probe.spin_until(lambda: any(d.level == OK for d in probe.diags), timeout=20.0)  # then stale: no feed
         sent: list[int] = []
 
         def counted() -> list[JointState]:  # the states of the samples below, not of the warm-up
-            return [s for s in rig.states if sent and stamp_ns(s.header.stamp) >= sent[0]]
+            return [s for s in probe.states if sent and stamp_ns(s.header.stamp) >= sent[0]]
 
         t_next = time.monotonic()
         deadline = t_next + 60.0  # a wait: 3 s on a quiet machine
         for k in range(300):
             while time.monotonic() < t_next or len(counted()) < k - 8:
                 assert time.monotonic() < deadline, f"{len(counted())} states for {k} samples"
-                rig.executor.spin_once(timeout_sec=max(0.0, min(0.005, t_next - time.monotonic())))
-            sent.append(rig.publish([300 + k, 600 - k]))
+                probe.executor.spin_once(timeout_sec=max(0.0, min(0.005, t_next - time.monotonic())))
+            sent.append(probe.publish([300 + k, 600 - k]))
             t_next += 0.01
-        rig.spin_until(lambda: len(counted()) >= len(sent), timeout=20.0)
+        probe.spin_until(lambda: len(counted()) >= len(sent), timeout=20.0)
         assert [stamp_ns(s.header.stamp) for s in counted()] == sent
         assert [s.position[0] for s in counted()] == pytest.approx([(300 + k) * RAD_PER_COUNT
                                                                     for k in range(300)])
         window = 1.0  # [s] the node's rate_window (default)
-        rig.spin_until(lambda: rig.diags and rig.diags[-1].stamp > sent[-1], timeout=20.0)
-        judged = [(d.stamp, float(d.values["rate_hz"])) for d in rig.diags
+        probe.spin_until(lambda: probe.diags and probe.diags[-1].stamp > sent[-1], timeout=20.0)
+        judged = [(d.stamp, float(d.values["rate_hz"])) for d in probe.diags
                   if sent[0] + (window + 0.05) * 1e9 <= d.stamp <= sent[-1]]
         assert judged, "no status while the feed ran"
         for at, rate in judged:
@@ -227,5 +229,5 @@ def test_process_publishes_one_state_per_raw_sample_at_100_hz(ros):
         assert stop(proc, signal.SIGINT, grace=20.0) == 0
     finally:
         stop(proc, signal.SIGKILL)
-        if rig is not None:
-            rig.close()
+        if probe is not None:
+            probe.close()

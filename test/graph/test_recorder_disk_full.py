@@ -53,7 +53,7 @@ def disk(tmp_path: Path) -> Iterator[Path]:
             subprocess.run(["umount", "-l", str(mnt)], check=True)
 
 
-class Rig(Probe):
+class FillProbe(Probe):
     """The test's node: fills /fill, and collects the recorder's statuses and /joints/state."""
 
     def __init__(self) -> None:
@@ -76,8 +76,8 @@ class Rig(Probe):
 
 
 @pytest.fixture()
-def rig(ros) -> Iterator[Rig]:
-    r = Rig()
+def probe(ros) -> Iterator[FillProbe]:
+    r = FillProbe()
     yield r
     r.close()
 
@@ -110,14 +110,14 @@ def one_error_line(log: str) -> str:
     return line
 
 
-def test_a_full_disk_closes_the_bag_and_the_recorder_keeps_running(disk, spawn, rig, tmp_path):
+def test_a_full_disk_closes_the_bag_and_the_recorder_keeps_running(disk, spawn, probe, tmp_path):
     bag = disk / "bag"
     rec = spawn([*CLI, "record", "/fill", "-o", str(bag), *SMALL], "rec", stdin=subprocess.DEVNULL)
-    rig.run(lambda: rig.errors(), timeout=60)
-    message = rig.errors()[0].message
+    probe.run(lambda: probe.errors(), timeout=60)
+    message = probe.errors()[0].message
     assert str(bag) in message and "No space left on device" in message, message
-    first = len(rig.errors())
-    rig.run(lambda: len(rig.errors()) > first + 1, timeout=10, fill=False)  # still publishing its ERROR
+    first = len(probe.errors())
+    probe.run(lambda: len(probe.errors()) > first + 1, timeout=10, fill=False)  # still publishing its ERROR
     assert rec.poll() is None, "the recorder exited"
     recorded = assert_closed(bag)
     assert f"bag closed with {recorded} messages" in message
@@ -127,30 +127,30 @@ def test_a_full_disk_closes_the_bag_and_the_recorder_keeps_running(disk, spawn, 
     assert "the node keeps running (on_write_error: keep_running)" in line and str(bag) in line
 
 
-def test_on_write_error_exit_exits_1_with_a_valid_bag(disk, spawn, rig, tmp_path):
+def test_on_write_error_exit_exits_1_with_a_valid_bag(disk, spawn, probe, tmp_path):
     bag = disk / "bag"
     params = [f"output:={bag}", "topics:=/fill", "compression:=none", "chunk_size:=4096",
               "flush_period:=0.05", "write_reserve:=32768", "on_write_error:=exit"]
     rec = spawn([*NODE, "--ros-args", *[a for p in params for a in ("-p", p)]], "rec",
                 stdin=subprocess.DEVNULL)
-    rig.run(lambda: rec.poll() is not None, timeout=60)
+    probe.run(lambda: rec.poll() is not None, timeout=60)
     assert rec.returncode == 1
     assert_closed(bag)
     assert "exiting (on_write_error: exit)" in one_error_line((tmp_path / "rec.log").read_text())
 
 
-def test_bringup_record_keeps_the_rig_running_on_a_full_disk(disk, spawn, rig, tmp_path):
+def test_bringup_record_keeps_the_rig_running_on_a_full_disk(disk, spawn, probe, tmp_path):
     bag = disk / "bag"
     # 18 topics: the summary repeats every schema, so the reserve is larger than with one topic
     small = [f"recorder:{k}:={v}" for k, v in (("compression", "none"), ("chunk_size", 4096),
                                                ("flush_period", 0.05), ("write_reserve", 131072))]
     bringup = spawn([*CLI, "bringup", "--sim", "--record", "--bag", str(bag), "--duration", "40",
                      *[a for s in small for a in ("--set", s)]], "bringup", stdin=subprocess.DEVNULL)
-    rig.run(lambda: rig.errors() or bringup.poll() is not None, timeout=60, fill=False)
+    probe.run(lambda: probe.errors() or bringup.poll() is not None, timeout=60, fill=False)
     assert bringup.poll() is None, (tmp_path / "bringup.log").read_text()
-    failed_at = rig.errors()[0].rx
-    rig.run(lambda: time.monotonic() > failed_at + 3.0, timeout=10, fill=False)
-    after = [t for t, _ in rig.states if t > failed_at + 1.0]
+    failed_at = probe.errors()[0].rx
+    probe.run(lambda: time.monotonic() > failed_at + 3.0, timeout=10, fill=False)
+    after = [t for t, _ in probe.states if t > failed_at + 1.0]
     assert len(after) > 100, f"/joints/state: {len(after)} messages in the 2 s after the recorder failed"
     assert bringup.poll() is None
     bringup.send_signal(signal.SIGINT)

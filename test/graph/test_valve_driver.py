@@ -7,7 +7,6 @@ parameter and plant-fault tests run it in this process. Discovery is awaited by 
 from __future__ import annotations
 
 import math
-import signal
 import subprocess
 import sys
 import time
@@ -16,9 +15,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
-from harness import spin_until
-from rclpy.executors import SingleThreadedExecutor
+from harness import Probe, Status, stop
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -41,64 +38,69 @@ NAME = "valve_driver"
 WRONG_VALVES = ("elbow", "shoulder", "", "wrist", "SHOULDER")  # valve fields, each wrong on some topic
 
 
-class Probe:
-    """A tester node: commands the valves, records raw samples, pressures, /clock and diagnostics."""
+FEED_PERIOD = 0.02  # [s] between two commands of a feed
 
-    def __init__(self, node: Node | None = None) -> None:
-        self.tester = Node("valve_probe")
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.tester)
-        if node is not None:
-            self.executor.add_node(node)
-        self.cmd = {j: self.tester.create_publisher(ValveCommand, f"/valve/{j}/command", 10)
-                    for j in ("shoulder", "elbow")}
+
+class ValveProbe(Probe):
+    """The test's side of one valve_driver: commands the valves, records raw samples, pressures,
+    /clock and (as every :class:`Probe`) diagnostics."""
+
+    def __init__(self, *nodes: Node) -> None:
+        super().__init__("valve_probe", *nodes, diagnostics=False, spin_timeout=0.002)
+        self.cmd = {j: self.publisher(ValveCommand, f"/valve/{j}/command", 10) for j in ("shoulder", "elbow")}
         self.raw: list[RawSample] = []
         self.pressure: dict[str, list[FluidPressure]] = {m: [] for m in MUSCLES}
-        self.clock: list[tuple[float, int]] = []  # (wall s, sim ns)
-        self.diags: dict[str, list[tuple[int, str, dict[str, str]]]] = {}
-        self.diag_stamps: dict[str, list[int]] = {}  # the header stamp [ns] of each entry of diags
-        self.tester.create_subscription(Clock, "/clock", self._on_clock, 1000)  # only in sim time
-        subs = [self.tester.create_subscription(RawSample, "/rig/raw", self.raw.append, 500),
-                self.tester.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)]
-        subs += [self.tester.create_subscription(FluidPressure, f"/rig/pressure/{m}", self.pressure[m].append,
-                                                 500) for m in MUSCLES]
+        self.clock: list[tuple[float, int]] = []  # (monotonic s, sim ns)
+        self.subscribe(Clock, "/clock", self._on_clock, 1000)  # only in sim time
+        subs = [self.subscribe(RawSample, "/rig/raw", self.raw.append, 500),
+                self.watch_diagnostics()]  # after the samples: those a status covers are in before it
+        subs += [self.subscribe(FluidPressure, f"/rig/pressure/{m}", self.pressure[m].append, 500)
+                 for m in MUSCLES]
         self.created_ns = time.time_ns()  # every message received was published after this
-        self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in self.cmd.values())
-                        and all(s.get_publisher_count() >= 1 for s in subs), timeout=60.0)  # with the start
-
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        for s in msg.status:
-            name = s.name.split(": ", 1)[1]
-            values = {kv.key: kv.value for kv in s.values}
-            self.diags.setdefault(name, []).append((s.level[0], s.message, values))
-            self.diag_stamps.setdefault(name, []).append(stamp_ns(msg.header.stamp))
+        self.wait_matched(subscriptions=subs, timeout=60.0, what="valve_driver")  # with the start
 
     def _on_clock(self, msg: Clock) -> None:
         self.clock.append((time.monotonic(), stamp_ns(msg.clock)))
 
-    def spin_until(self, done: Callable[[], bool], timeout: float = 20.0,
-                   feed: dict[str, float] | None = None, valves: dict[str, str] | None = None,
-                   counts: dict[str, int] | None = None, volts: dict[str, float] | None = None) -> None:
-        """Spin until ``done()``; meanwhile publish the ``feed`` commands [V] every 20 ms.
+    def history(self, status: str) -> list[Status]:
+        """The driver's statuses named ``status`` (e.g. ``STATUS_VALVES``), oldest first."""
+        return self.reported(f"{NAME}: {status}")
+
+    def status(self, status: str) -> Status | None:
+        """The driver's latest status named ``status``; None before the first."""
+        return self.latest(f"{NAME}: {status}")
+
+    def level(self, status: str) -> int | None:
+        s = self.status(status)
+        return None if s is None else s.level
+
+    def feeder(self, feed: dict[str, float], valves: dict[str, str] | None = None,
+               counts: dict[str, int] | None = None, volts: dict[str, float] | None = None
+               ) -> Callable[[], None]:
+        """A feed for :meth:`spin_until`: each call publishes the ``feed`` commands [V] once.
 
         ``valves`` names another ``valve`` field than the topic's for some of the joints; ``counts``
-        (with ``volts``) publishes, for some joints, ``volts`` [V] with the DAC code given.
+        (with ``volts``) publishes besides, for some joints, ``volts`` [V] with the DAC code given.
         """
         names = valves or {}
-        publish = None if feed is None else lambda: [self.command(j, v, names.get(j)) for j, v in
-                                                     feed.items()]
-        if counts:  # commands whose DAC code is given (with their ``volts``): published besides the feed
-            def publish_all(plain: Callable[[], object] | None = publish) -> None:
-                if plain is not None:
-                    plain()
-                for j, c in counts.items():
-                    self.command(j, (volts or {})[j], counts=c)
-            publish = publish_all
-        spin_until(lambda: self.executor.spin_once(timeout_sec=0.002), done, timeout, publish, 0.02)
 
-    def spin_for(self, seconds: float, feed: dict[str, float] | None = None) -> None:
-        end = time.monotonic() + seconds
-        self.spin_until(lambda: time.monotonic() >= end, timeout=seconds + 1.0, feed=feed)
+        def publish() -> None:
+            for j, v in feed.items():
+                self.command(j, v, names.get(j))
+            for j, c in (counts or {}).items():
+                self.command(j, (volts or {})[j], counts=c)
+        return publish
+
+    def feed_until(self, done: Callable[[], bool], feed: dict[str, float], timeout: float = 20.0,
+                   valves: dict[str, str] | None = None, counts: dict[str, int] | None = None,
+                   volts: dict[str, float] | None = None) -> None:
+        """Spin until ``done()``; meanwhile publish the :meth:`feeder` commands every 20 ms."""
+        self.spin_until(done, timeout, self.feeder(feed, valves, counts, volts), FEED_PERIOD,
+                        what="valve_driver state")
+
+    def feed_for(self, seconds: float, feed: dict[str, float]) -> None:
+        """Spin for ``seconds``; meanwhile publish the ``feed`` commands [V] every 20 ms."""
+        self.spin_for(seconds, self.feeder(feed), FEED_PERIOD)
 
     def drive(self, feed: dict[str, float], seconds: float) -> tuple[RawSample, RawSample]:
         """Feed ``feed`` [V] for ``seconds`` of plant time (the raw samples' ``mcu_time_us``) from the
@@ -111,7 +113,7 @@ class Probe:
         centring, so the joints get ``seconds`` of commanded motion without the timeout's pause.
         """
         began, first = time.time_ns(), len(self.raw)  # the feed's first commands go out now
-        self.spin_until(lambda: len(self.raw) > first and stamp_ns(self.raw[-1].header.stamp) >= began,
+        self.feed_until(lambda: len(self.raw) > first and stamp_ns(self.raw[-1].header.stamp) >= began,
                         feed=feed)
         head = next(m for m in self.raw[first:] if stamp_ns(m.header.stamp) >= began)
         needed = head.mcu_time_us + round(seconds * 1e6)
@@ -121,12 +123,12 @@ class Probe:
 
     def _extend(self, feed: dict[str, float], head: RawSample, needed: int, seconds: float) -> int:
         """Feed until the plant time ``needed`` [us]; the plant time the window must reach instead."""
-        self.spin_until(lambda: self.raw[-1].mcu_time_us >= needed, feed=feed)
+        self.feed_until(lambda: self.raw[-1].mcu_time_us >= needed, feed=feed)
         begin, end = stamp_ns(head.header.stamp), stamp_ns(self.raw[-1].header.stamp)
-        stamps = self.diag_stamps.setdefault(STATUS_VALVES, [])
-        self.spin_until(lambda: bool(stamps) and stamps[-1] > end, feed=feed)  # the statuses up to end
-        centred = [at for at, (level, _, _) in zip(stamps, self.diags[STATUS_VALVES], strict=True)
-                   if begin <= at <= end and level == ERROR]
+        self.feed_until(lambda: (s := self.status(STATUS_VALVES)) is not None and s.stamp > end,
+                        feed=feed)  # the statuses up to end
+        centred = [s.stamp for s in self.history(STATUS_VALVES)
+                   if s.level == ERROR and begin <= s.stamp <= end]
         if not centred:
             return needed
         after = next(m for m in self.raw if stamp_ns(m.header.stamp) >= max(centred))
@@ -140,55 +142,31 @@ class Probe:
         self.cmd[joint].publish(ValveCommand(valve=joint if valve is None else valve, volts=volts,
                                              dac_counts=counts))
 
-    def status(self, name: str) -> tuple[int, str, dict[str, str]] | None:
-        return self.diags[name][-1] if self.diags.get(name) else None
-
-    def level(self, name: str) -> int | None:
-        s = self.status(name)
-        return None if s is None else s[0]
-
     def angle(self, joint: str, sample: RawSample | None = None) -> float:
         """The joint angle [rad] of the latest (or given) raw sample, decoded with the rig's calibration."""
         msg = sample or self.raw[-1]
         pot = Potentiometer(joint, getattr(PLANT.sensors.pot, joint), PLANT.sensors.pot)
         return pot.angle(msg.pot_counts[list(msg.joints).index(joint)])
 
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.tester.destroy_node()
 
-
-def start(*params: str) -> subprocess.Popen:
-    args = [sys.executable, "-m", "spanmorph_ros.nodes.valve_driver", "--ros-args",
-            "--params-file", str(CONFIG)]
-    for p in params:
-        args += ["-p", p]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-
-
-def stop(proc: subprocess.Popen) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        return proc.wait(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        raise
+def driver_cmd(*params: str) -> list[str]:
+    """The valve_driver process with the rig's params file and the ``name:=value`` ``params``."""
+    return [sys.executable, "-m", "spanmorph_ros.nodes.valve_driver", "--ros-args",
+            "--params-file", str(CONFIG), *[a for p in params for a in ("-p", p)]]
 
 
 @pytest.fixture(scope="class")
 def probe():
     """One driver process (real time, default parameters) and its probe, for one test class."""
     dds.init()
-    proc = start()
+    proc = subprocess.Popen(driver_cmd(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        probe = Probe()
+        probe = ValveProbe()
         probe.spin_until(lambda: len(probe.raw) >= 5)
         yield probe
         probe.close()
     finally:
-        code = stop(proc)
+        code = stop(proc, grace=5.0)
         rclpy.try_shutdown()
     assert code == 0, proc.stdout.read().decode()  # SIGINT: a clean exit
 
@@ -198,7 +176,8 @@ class TestRealTimeProcess:
 
     def test_before_any_command_each_valve_waits_at_its_centre_with_a_warning(self, probe):
         probe.spin_until(lambda: probe.status(STATUS_VALVES) is not None, timeout=3.0)  # the 1 Hz refresh
-        level, message, values = probe.status(STATUS_VALVES)
+        s = probe.status(STATUS_VALVES)
+        level, message, values = s.level, s.message, s.values
         assert level == WARN and values["shoulder.state"] == values["elbow.state"] == "waiting"
         assert message == ("shoulder: waiting for /valve/shoulder/command, holding 5.000 V; "
                            "elbow: waiting for /valve/elbow/command, holding 5.000 V")
@@ -207,7 +186,7 @@ class TestRealTimeProcess:
     def test_raw_samples_arrive_at_the_sample_rate_with_device_time_and_sequence(self, probe):
         """100 Hz by the driver's stamps (its node clock when it published each sample), over 200
         periods: 50-150 Hz. The simulation steps on a steady-clock schedule and catches up after a
-        late wake-up (at most MAX_CATCH_UP periods, beyond that it runs behind), so the bound covers
+        late wake-up (at most core.pacer.MAX_CATCH_UP periods, beyond that it runs behind), so the bound covers
         a loaded machine; when this process reads the samples does not enter."""
         first = len(probe.raw)
         probe.spin_until(lambda: len(probe.raw) > first + 200)
@@ -248,23 +227,24 @@ class TestRealTimeProcess:
         Motion is judged over plant time (the raw samples' ``mcu_time_us``) in a window without a
         centring (:meth:`Probe.drive`), not over this process's wall time.
         """
-        probe.spin_for(0.2, feed={"shoulder": 5.0, "elbow": 5.0})
+        probe.feed_for(0.2, feed={"shoulder": 5.0, "elbow": 5.0})
         start, end = probe.drive({"shoulder": 7.0, "elbow": 3.0}, 0.6)
         assert probe.angle("shoulder", end) > probe.angle("shoulder", start) + 0.05  # above centre: up (A)
         assert probe.angle("elbow", end) < probe.angle("elbow", start) - 0.05  # below: toward the lower stop
-        probe.spin_until(lambda: probe.level(STATUS_VALVES) == OK  # values refresh once a second
-                         and probe.status(STATUS_VALVES)[2]["shoulder.command_v"] == "7.0000",
+        probe.feed_until(lambda: probe.level(STATUS_VALVES) == OK  # values refresh once a second
+                         and probe.status(STATUS_VALVES).values["shoulder.command_v"] == "7.0000",
                          feed={"shoulder": 7.0, "elbow": 3.0})
-        assert probe.status(STATUS_VALVES)[2]["elbow.command_v"] == "3.0000"
+        assert probe.status(STATUS_VALVES).values["elbow.command_v"] == "3.0000"
         start, end = probe.drive({"shoulder": 3.0, "elbow": 7.0}, 0.6)
         assert probe.angle("shoulder", end) < probe.angle("shoulder", start) - 0.05
         assert probe.angle("elbow", end) > probe.angle("elbow", start) + 0.05
 
         def both(state: str) -> bool:
             s = probe.status(STATUS_VALVES)
-            return s is not None and all(s[2][f"{j}.state"] == state for j in ("shoulder", "elbow"))
+            return s is not None and all(s.values[f"{j}.state"] == state for j in ("shoulder", "elbow"))
         probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR and both("centred"))  # commands stopped
-        level, message, values = probe.status(STATUS_VALVES)
+        s = probe.status(STATUS_VALVES)
+        message, values = s.message, s.values
         assert "shoulder: centred, no valid command for" in message and "(timeout 0.1 s)" in message
         assert "elbow: centred, no valid command for" in message
         assert values["shoulder.command_v"] == values["elbow.command_v"] == "5.0000"
@@ -273,41 +253,44 @@ class TestRealTimeProcess:
                          and probe.raw[-1].mcu_time_us - probe.raw[centred].mcu_time_us >= 500_000)
         held = [probe.angle("shoulder", m) for m in probe.raw[centred + 10:]]
         assert max(held) - min(held) < 0.02  # the centred valve holds the joint (both ports closed)
-        probe.spin_until(lambda: probe.level(STATUS_VALVES) == OK, feed={"shoulder": 5.5, "elbow": 5.0})
+        probe.feed_until(lambda: probe.level(STATUS_VALVES) == OK, feed={"shoulder": 5.5, "elbow": 5.0})
 
     def test_invalid_commands_are_refused_with_a_warning_and_do_not_keep_the_valve_alive(self, probe):
         def shows(level: int, volts: str) -> Callable[[], bool]:
             return lambda: (probe.level(STATUS_VALVES) == level
-                            and probe.status(STATUS_VALVES)[2]["shoulder.command_v"] == volts)
+                            and probe.status(STATUS_VALVES).values["shoulder.command_v"] == volts)
 
-        probe.spin_until(shows(OK, "6.5000"), feed={"shoulder": 6.5, "elbow": 5.0})
+        probe.feed_until(shows(OK, "6.5000"), feed={"shoulder": 6.5, "elbow": 5.0})
         probe.command("shoulder", math.nan)
-        probe.spin_until(shows(WARN, "6.5000"), feed={"elbow": 5.0})  # the last good command is held
-        _, message, values = probe.status(STATUS_VALVES)
+        probe.feed_until(shows(WARN, "6.5000"), feed={"elbow": 5.0})  # the last good command is held
+        s = probe.status(STATUS_VALVES)
+        message, values = s.message, s.values
         assert "shoulder valve command nan V refused" in message and values["shoulder.rejected"] == "1"
         assert values["shoulder.state"] == "active"
-        probe.spin_until(shows(ERROR, "5.0000"), feed={"shoulder": 12.0, "elbow": 5.0})
-        _, message, values = probe.status(STATUS_VALVES)  # refused commands are not fresh ones
+        probe.feed_until(shows(ERROR, "5.0000"), feed={"shoulder": 12.0, "elbow": 5.0})
+        s = probe.status(STATUS_VALVES)  # refused commands are not fresh ones
+        message, values = s.message, s.values
         assert "shoulder: centred" in message and "shoulder valve command 12.0 V refused" in message
         assert values["shoulder.state"] == "centred" and int(values["shoulder.rejected"]) >= 2
-        probe.spin_until(shows(OK, "5.5000"), feed={"shoulder": 5.5, "elbow": 5.0})
+        probe.feed_until(shows(OK, "5.5000"), feed={"shoulder": 5.5, "elbow": 5.0})
 
     @pytest.mark.parametrize("joint", ["shoulder", "elbow"])
     @pytest.mark.parametrize("volts", [math.nan, math.inf, -math.inf, 1e9, -1e9, -0.001, 10.001])
     def test_each_invalid_volts_class_is_refused_and_does_not_refresh(self, probe, joint, volts):
         other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
         good = probe_state(probe, joint)
-        probe.spin_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
-        seen = len(probe.diags[STATUS_VALVES])
+        probe.feed_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
+        seen = len(probe.history(STATUS_VALVES))
         probe.command(joint, volts)
-        probe.spin_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
-        _, message, values = probe.status(STATUS_VALVES)
+        probe.feed_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
+        s = probe.status(STATUS_VALVES)
+        message, values = s.message, s.values
         assert f"{joint} valve command {volts!r} V refused" in message
         assert values[f"{joint}.state"] == "active"
-        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={joint: volts, other: 5.0})
-        assert probe.status(STATUS_VALVES)[2][f"{joint}.state"] == "centred"
-        assert len(probe.diags[STATUS_VALVES]) > seen
-        probe.spin_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
+        probe.feed_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={joint: volts, other: 5.0})
+        assert probe.status(STATUS_VALVES).values[f"{joint}.state"] == "centred"
+        assert len(probe.history(STATUS_VALVES)) > seen
+        probe.feed_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
 
     @pytest.mark.parametrize(("joint", "valve"), [(j, v) for j in ("shoulder", "elbow") for v in WRONG_VALVES
                                                   if v != j])
@@ -315,50 +298,53 @@ class TestRealTimeProcess:
                                                                                        valve):
         other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
         good = probe_state(probe, joint)
-        probe.spin_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
+        probe.feed_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
         probe.command(joint, 3.0, valve=valve)
-        probe.spin_until(good(WARN, "6.2500"), feed={other: 5.0})  # not applied: 6.25 V held
-        _, message, values = probe.status(STATUS_VALVES)
+        probe.feed_until(good(WARN, "6.2500"), feed={other: 5.0})  # not applied: 6.25 V held
+        s = probe.status(STATUS_VALVES)
+        message, values = s.message, s.values
         assert (f"/valve/{joint}/command carried a command for valve {valve!r}, not {joint!r}: refused; "
                 "the last good command is held") in message
         assert int(values[f"{joint}.rejected"]) >= 1
-        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={joint: 3.0, other: 5.0},
+        probe.feed_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={joint: 3.0, other: 5.0},
                          valves={joint: valve})  # a stream of them is not fresh either
-        assert probe.status(STATUS_VALVES)[2][f"{joint}.command_v"] == "5.0000"  # centred, never 3 V
-        probe.spin_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
+        assert probe.status(STATUS_VALVES).values[f"{joint}.command_v"] == "5.0000"  # centred, never 3 V
+        probe.feed_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
 
 
     @pytest.mark.parametrize("joint", ["shoulder", "elbow"])
     def test_a_code_that_does_not_fit_its_volts_is_refused_and_the_valve_stays_safe(self, probe, joint):
         other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
         good = probe_state(probe, joint)
-        probe.spin_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
+        probe.feed_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
         wrong = DAC.code(6.25) + 3  # 47 mV off on the 3-7 V DAC: more than half a step
         probe.command(joint, 6.25, counts=wrong)
-        probe.spin_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
-        _, message, values = probe.status(STATUS_VALVES)
+        probe.feed_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
+        s = probe.status(STATUS_VALVES)
+        message, values = s.message, s.values
         assert (f"{joint} valve command 6.25 V refused: dac_counts {wrong} is {DAC.volts(wrong):.4f} V on "
                 "the DAC (8 bits over 3-7 V), not 6.2500 V") in message
         assert "the last good command is held" in message and values[f"{joint}.state"] == "active"
-        probe.spin_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={other: 5.0},
+        probe.feed_until(lambda: probe.level(STATUS_VALVES) == ERROR, feed={other: 5.0},
                          counts={joint: wrong}, volts={joint: 6.25})  # a stream of them is not fresh
-        assert probe.status(STATUS_VALVES)[2][f"{joint}.state"] == "centred"
-        assert probe.status(STATUS_VALVES)[2][f"{joint}.command_v"] == "5.0000"
-        probe.spin_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
+        assert probe.status(STATUS_VALVES).values[f"{joint}.state"] == "centred"
+        assert probe.status(STATUS_VALVES).values[f"{joint}.command_v"] == "5.0000"
+        probe.feed_until(good(OK, "5.5000"), feed={joint: 5.5, other: 5.0})
 
 
-def probe_state(probe: Probe, joint: str) -> Callable[[int, str], Callable[[], bool]]:
+def probe_state(probe: ValveProbe, joint: str) -> Callable[[int, str], Callable[[], bool]]:
     """``shows(level, volts)``: a condition, the valves status has ``level`` and ``joint`` holds ``volts``."""
     def shows(level: int, volts: str) -> Callable[[], bool]:
         return lambda: (probe.level(STATUS_VALVES) == level
-                        and probe.status(STATUS_VALVES)[2][f"{joint}.command_v"] == volts)
+                        and probe.status(STATUS_VALVES).values[f"{joint}.command_v"] == volts)
     return shows
 
 
-def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_with_it(ros):
-    proc = start("sim.publish_clock:=true", "sim.real_time_factor:=5.0", "use_sim_time:=true")
+def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_with_it(ros, spawn, tmp_path):
+    proc = spawn(driver_cmd("sim.publish_clock:=true", "sim.real_time_factor:=5.0", "use_sim_time:=true"),
+                 NAME)
     try:
-        probe = Probe()
+        probe = ValveProbe()
         probe.spin_until(lambda: len(probe.clock) >= 50)
         first = len(probe.clock)
         probe.spin_for(1.0)
@@ -373,36 +359,36 @@ def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_wit
         assert raw and all(stamp_ns(m.header.stamp) == 1000 * m.mcu_time_us for m in raw)
         assert set(stamp_ns(m.header.stamp) for m in raw) <= set(sim)
         probe.spin_until(lambda: probe.status("sampling") is not None
-                         and "real_time_factor" in probe.status("sampling")[2])
+                         and "real_time_factor" in probe.status("sampling").values)
         probe.close()
     finally:
-        code = stop(proc)
-    assert code == 0, proc.stdout.read().decode()
+        code = stop(proc, grace=5.0)
+    assert code == 0, (tmp_path / f"{NAME}.log").read_text()
 
 
-def test_at_sim_end_time_the_plant_holds_and_a_late_subscriber_still_gets_the_end_time(ros):
+def test_at_sim_end_time_the_plant_holds_and_a_late_subscriber_still_gets_the_end_time(ros, spawn, tmp_path):
     # bringup --duration watches /clock for the end; at 3x-5x real time a short run can end before
     # its subscription matches: the held plant repeats its time, so the end cannot be missed
-    proc = start("sim.publish_clock:=true", "sim.real_time_factor:=5.0", "use_sim_time:=true",
-                 "sim.end_time:=0.5")
+    proc = spawn(driver_cmd("sim.publish_clock:=true", "sim.real_time_factor:=5.0", "use_sim_time:=true",
+                            "sim.end_time:=0.5"), NAME)
     try:
-        first = Probe()
+        first = ValveProbe()
         first.spin_until(lambda: bool(first.clock) and first.clock[-1][1] == 500_000_000)
         first.close()
-        late = Probe()  # subscribes while the plant holds
+        late = ValveProbe()  # subscribes while the plant holds
         late.spin_until(lambda: len(late.clock) >= 2)
         assert {ns for _, ns in late.clock} == {500_000_000}
         assert all(m.mcu_time_us <= 500_000 for m in late.raw)  # no step after the end
         late.close()
     finally:
-        code = stop(proc)
-    assert code == 0, proc.stdout.read().decode()
+        code = stop(proc, grace=5.0)
+    assert code == 0, (tmp_path / f"{NAME}.log").read_text()
 
 
-def test_invalid_plant_parameters_fail_the_process_with_one_line():
-    proc = start("plant.supply_pressure:=9.0e5")
-    out = proc.communicate(timeout=20)[0].decode()
-    assert proc.returncode == 2
+def test_invalid_plant_parameters_fail_the_process_with_one_line(spawn, tmp_path):
+    proc = spawn(driver_cmd("plant.supply_pressure:=9.0e5"), NAME)
+    assert proc.wait(timeout=20) == 2
+    out = (tmp_path / f"{NAME}.log").read_text()
     assert "plant.supply_pressure: 900000 Pa (9 bar) exceeds the dmsp20 limit" in out
 
 
@@ -431,11 +417,11 @@ def test_runtime_parameters_apply_and_fixed_ones_are_refused(ros):
 
 def test_the_plant_gets_exactly_the_commands_code_not_a_second_rounding(ros):
     node = make_driver()
-    probe = Probe(node)
+    probe = ValveProbe(node)
     tie = DAC.volts(150) + DAC.step / 2  # halfway: the plant's own rounding would give code 151
-    probe.spin_until(lambda: node.backend.held_codes[0] == 150, feed={"elbow": 5.0}, counts={"shoulder": 150},
+    probe.feed_until(lambda: node.backend.held_codes[0] == 150, feed={"elbow": 5.0}, counts={"shoulder": 150},
                      volts={"shoulder": tie})
-    probe.spin_for(0.05, feed={"elbow": 5.0})
+    probe.feed_for(0.05, feed={"elbow": 5.0})
     assert node.backend.rig.state.joint("shoulder").applied_v == DAC.volts(150) != DAC.quantise(tie)
     probe.close()
     node.shutdown()
@@ -444,14 +430,14 @@ def test_the_plant_gets_exactly_the_commands_code_not_a_second_rounding(ros):
 
 def test_the_driver_centres_at_the_dac_valve_centre(ros):
     node = make_driver(**{"dac.valve_centre": 5.5})
-    probe = Probe(node)
+    probe = ValveProbe(node)
     centre = DAC.code(5.5)
-    probe.spin_until(lambda: probe.level(STATUS_VALVES) == OK, feed={"shoulder": 6.5, "elbow": 4.0})
+    probe.feed_until(lambda: probe.level(STATUS_VALVES) == OK, feed={"shoulder": 6.5, "elbow": 4.0})
     assert node.backend.held_codes == (DAC.code(6.5), DAC.code(4.0))
-    probe.spin_until(lambda: all(probe.status(STATUS_VALVES)[2][f"{j}.state"] == "centred"
+    probe.spin_until(lambda: all(probe.status(STATUS_VALVES).values[f"{j}.state"] == "centred"
                                  for j in ("shoulder", "elbow")))  # the commands stopped: both stale
     assert probe.level(STATUS_VALVES) == ERROR and node.backend.held_codes == (centre, centre)
-    values = probe.status(STATUS_VALVES)[2]
+    values = probe.status(STATUS_VALVES).values
     assert values["shoulder.command_v"] == values["elbow.command_v"] == "5.5000"
     probe.spin_for(0.05)
     assert [j.applied_v for j in node.backend.rig.state.joints] == [DAC.volts(centre)] * 2
@@ -471,9 +457,9 @@ def test_plant_fault_centres_the_valves_and_reports_error_without_a_crash(ros, m
 
     monkeypatch.setattr(Rig, "step_codes", step_codes)
     node = make_driver()
-    probe = Probe(node)
-    probe.spin_until(lambda: probe.level(STATUS_BACKEND) == ERROR, feed={"shoulder": 7.0, "elbow": 6.0})
-    _, message, _ = probe.status(STATUS_BACKEND)
+    probe = ValveProbe(node)
+    probe.feed_until(lambda: probe.level(STATUS_BACKEND) == ERROR, feed={"shoulder": 7.0, "elbow": 6.0})
+    message = probe.status(STATUS_BACKEND).message
     assert "plant fault, valves centred, simulation stopped: t=0.3" in message and "elbow_B" in message
     assert node.backend.held == (5.0, 5.0)
     probe.spin_for(0.3)
