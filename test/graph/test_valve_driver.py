@@ -186,8 +186,8 @@ class TestRealTimeProcess:
     def test_raw_samples_arrive_at_the_sample_rate_with_device_time_and_sequence(self, probe):
         """100 Hz by the driver's stamps (its node clock when it published each sample), over 200
         periods: 50-150 Hz. The simulation steps on a steady-clock schedule and catches up after a
-        late wake-up (at most core.pacer.MAX_CATCH_UP periods, beyond that it runs behind), so the bound covers
-        a loaded machine; when this process reads the samples does not enter."""
+        late wake-up (at most core.pacer.MAX_CATCH_UP periods, beyond that it runs behind), so the
+        bound covers a loaded machine; when this process reads the samples does not enter."""
         first = len(probe.raw)
         probe.spin_until(lambda: len(probe.raw) > first + 200)
         window = probe.raw[first:first + 201]
