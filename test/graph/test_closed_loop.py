@@ -90,7 +90,8 @@ class Listener(Probe):
     def settled(self, target: float, since: float, window: float = 1.0, sim: bool = False) -> bool:
         """True once every measured span in the last ``window`` s is within SPAN_TOL of target.
 
-        Times are receive times (``time.monotonic()``), or with ``sim`` the header stamps (sim time).
+        Times are receive times (``time.monotonic()``), or with ``sim`` the header stamps (sim time in
+        lockstep, the graph's clock otherwise).
         """
         key = 1 if sim else 0
         now = self.span[-1][key] if sim and self.span else time.monotonic()
@@ -159,8 +160,10 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
         # Restart the potentiometer publisher (also if the checks failed, for the next test).
         t_restart = time.monotonic()
         children["potentiometer_publisher"] = sup.start(pot.spec, CONFIG)
-    # Control resumes on its own, with no other restart (how well it tracks is the lockstep test's).
-    assert g.poll(lambda: g.settled(60.0, t_restart), WALL_TIMEOUT)
+    # Control resumes on its own, with no other restart (how well it tracks is the lockstep test's),
+    # judged on spans stamped after the last feedback before the stop: spans still queued in this
+    # node from before the stop carry receive times after the restart.
+    assert g.poll(lambda: g.settled(60.0, last_stamp + 1e-6, sim=True), WALL_TIMEOUT)
     # The listener takes one callback per spin, so the status may still be queued behind the spans.
     assert g.poll(lambda: g.reported_error("joint_pid_shoulder", t_restart, error=False), 2.0), [
         (round(s.rx - t_restart, 2), s.level, s.message)
