@@ -44,7 +44,7 @@ def fail(what: str) -> None:
 
 def check_layout(install: Path) -> Path:
     """Checks 1 and 2; returns the package prefix."""
-    from spanmorph_ros import graph
+    from spanmorph_ros import config_files, graph
 
     prefix = Path(get_package_prefix(PACKAGE))
     if prefix != install / PACKAGE:
@@ -58,8 +58,8 @@ def check_layout(install: Path) -> Path:
     for rel in ("config/rig_6bar_20_10.yaml", "launch/rig.launch.py", "package.xml"):
         if not (share / rel).is_file():
             fail(f"{share / rel} missing")
-    if graph.default_config() != share / "config" / "rig_6bar_20_10.yaml":
-        fail(f"default config is {graph.default_config()}, not the installed one")
+    if config_files.default_config() != share / "config" / "rig_6bar_20_10.yaml":
+        fail(f"default config is {config_files.default_config()}, not the installed one")
     msgs = Path(get_package_share_directory("spanmorph_msgs")) / "msg" / "ValveCommand.msg"
     if not msgs.is_file():
         fail(f"{msgs} missing")

@@ -11,7 +11,7 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import pytest
 from harness import Probe, Status, stop
@@ -131,15 +131,22 @@ def test_pid_state_is_stamped_with_the_feedback_stamp(kp_only):
     assert {stamp_ns(s.header.stamp) for s in tester.states} <= set(tester.sent_stamps)
 
 
-@pytest.fixture()
-def pi(ros):
-    node = make_pid(**{"pid.kp": 2.0, "pid.ki": 1.0, "pid.kd": 0.0})
+PI_GAINS = {"pid.kp": 2.0, "pid.ki": 1.0, "pid.kd": 0.0}
+
+
+def _with_client(node: JointPid) -> Iterator[tuple[PidHarness, JointPid, AsyncParameterClient]]:
+    """The tester, ``node`` and a parameter client of it; closes both afterwards."""
     tester = PidHarness(node)
     client = AsyncParameterClient(tester.node, NAME)
     assert client.wait_for_services(timeout_sec=30.0)
     yield tester, node, client
     tester.close()
     node.destroy_node()
+
+
+@pytest.fixture()
+def pi(ros):
+    yield from _with_client(make_pid(**PI_GAINS))
 
 
 @pytest.fixture()
@@ -148,13 +155,7 @@ def patient_pi(ros):
     PID steps, and a tester held up past the default 0.1 s on a loaded machine would have the
     watchdog centre the valve and reset the integral between two of them (the fail-safe, which
     test_watchdog_centres_the_valve_and_recovers judges)."""
-    node = make_pid(**{"pid.kp": 2.0, "pid.ki": 1.0, "pid.kd": 0.0, "watchdog_timeout": 10.0})
-    tester = PidHarness(node)
-    client = AsyncParameterClient(tester.node, NAME)
-    assert client.wait_for_services(timeout_sec=30.0)
-    yield tester, node, client
-    tester.close()
-    node.destroy_node()
+    yield from _with_client(make_pid(**PI_GAINS, watchdog_timeout=10.0))
 
 
 def set_remote(tester: PidHarness, client: AsyncParameterClient, name: str, value: object):
