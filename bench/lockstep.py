@@ -2,7 +2,8 @@
 
 Each mode runs ``spanmorph bringup --sim`` (separate processes, default rig YAML, the sine span
 profile) for ``--seconds`` of sim time; this process reads /clock and reports sim seconds per wall
-second over the run (from the first /clock message to the last, so start-up is left out):
+second over the run (from the last /clock message at the first sim time to the first at the last, so
+the start-up and the driver's hold at the end are left out):
 
 * lockstep (``--lockstep``): as fast as the graph answers; also its stale steps (the driver's exit
   line) and the bit-for-bit check that the joint states equal those of a second lockstep run made
@@ -60,7 +61,10 @@ def run(extra: list[str], seconds: float, logs: Path, busy: int = 0) -> tuple[fl
         for loop in loops:
             loop.kill()
             loop.wait()
-    (w0, s0), (w1, s1) = clock[0], clock[-1]
+    # the driver repeats /clock while it holds: at the start until the graph answers, at the end
+    # until bringup stops it; the run is from the last message at the first time to the first at the last
+    w0, s0 = next(c for c in reversed(clock) if c[1] == clock[0][1])
+    w1, s1 = next(c for c in clock if c[1] == clock[-1][1])
     log = (logs / "valve_driver.log").read_text()
     tally = parse_tally(log)
     line = "-" if tally is None else tally.line()
