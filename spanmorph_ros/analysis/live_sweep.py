@@ -346,20 +346,72 @@ def _drive(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple
         rclpy.try_shutdown()
 
 
+class _LockstepAnswerer:
+    """Lockstep: answers each joint state stamped t in [first, end) with the sweep sample of t.
+
+    The answer is the sample of t on ``joint`` and the centre (``dac.valve_centre``) on every other
+    active valve, all stamped t: what the PIDs would send, so the plant steps as soon as it is in.
+
+    Args:
+        pubs: the ValveCommand publisher of each active joint.
+        joint: the swept joint.
+        codes: the sweep's DAC code of each sample, every ``step`` ns from ``first``.
+        dac: the host's DAC.
+        step: the sample period [ns].
+        first: stamp [ns] of the first sample answered with the sweep.
+        end: stamp [ns] after the sweep's last sample.
+        progress: called with (samples answered, total) every ``per_report`` samples and at the end.
+        per_report: samples between progress reports.
+    """
+
+    def __init__(self, pubs: dict[str, Any], joint: str, codes: Sequence[int], dac: Dac, step: int,
+                 first: int, end: int, progress: Callable[[int, int], None] | None, per_report: int) -> None:
+        from spanmorph_msgs.msg import ValveCommand
+
+        self.latest = -1
+        """Stamp [ns] of the latest joint state (-1 before the first)."""
+        self.done = 0
+        """Sweep samples answered (each on every plant step inside it)."""
+        self._pubs = pubs
+        self._sweep = [ValveCommand(valve=joint, volts=dac.volts(c), dac_counts=c) for c in codes]
+        centre_v, centre = dac.centre
+        self._held = [ValveCommand(valve=j, volts=centre_v, dac_counts=centre)
+                      for j in ACTIVE_JOINTS if j != joint]
+        self._step, self._first, self._end = step, first, end
+        self._progress, self._per_report = progress, per_report
+
+    def answer(self, state: Any) -> None:
+        """A JointState arrived: publish the answer to its stamp, if it is inside the sweep."""
+        from spanmorph_ros.ros.convert import ns_stamp, stamp_ns
+
+        t = stamp_ns(state.header.stamp)
+        self.latest = max(self.latest, t)
+        if not self._first <= t < self._end:
+            return
+        n = (t - self._first) // self._step
+        stamp = ns_stamp(t)
+        for msg in (self._sweep[n], *self._held):
+            msg.header.stamp = stamp
+            self._pubs[msg.valve].publish(msg)
+        if n + 1 > self.done:
+            self.done = n + 1
+            total = len(self._sweep)
+            if self._progress is not None and (self.done % self._per_report == 0 or self.done == total):
+                self._progress(self.done, total)
+
+
 def _drive_lockstep(sup: Supervisor, joint: str, options: SweepOptions, steps: list[tuple[float, int]],
                     dac: Dac, live: LiveOptions, progress: Callable[[int, int], None] | None, first: int,
                     end: int) -> tuple[int, int]:
     """Lockstep: wait for the graph, then answer each joint state stamped t in [first, end) with the
-    sweep sample of t on ``joint`` and the centre on the others (all stamped t); return once the
-    joint state at ``end`` is in and ``end_grace`` has passed."""
+    sweep sample of t on ``joint`` and the centre on the others (a :class:`_LockstepAnswerer`);
+    return once the joint state at ``end`` is in and ``end_grace`` has passed."""
     import rclpy
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
-    from spanmorph_msgs.msg import ValveCommand
 
     from spanmorph_ros.ros import dds
-    from spanmorph_ros.ros.convert import ns_stamp, stamp_ns
 
     dds.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     node = Node("sysid_sweep")
@@ -367,49 +419,26 @@ def _drive_lockstep(sup: Supervisor, joint: str, options: SweepOptions, steps: l
         pubs = _connect(sup, node, joint, live)
         codes = [dac.code(options.offset + options.amplitude * math.sin(omega * k * options.dt))
                  for omega, n in steps for k in range(n)]
-        sweep = [ValveCommand(valve=joint, volts=dac.volts(c), dac_counts=c) for c in codes]
-        centre_v, centre = dac.centre
-        held = [ValveCommand(valve=j, volts=centre_v, dac_counts=centre) for j in ACTIVE_JOINTS if j != joint]
-        step = round(options.dt * 1e9)
-        total = len(sweep)
-        per_report = max(1, round(live.progress_period / options.dt))
-        latest = -1  # stamp [ns] of the latest joint state
-        done = 0  # sweep samples answered (each on every plant step inside it)
-
-        def answer(state: JointState) -> None:
-            nonlocal latest, done
-            t = stamp_ns(state.header.stamp)
-            latest = max(latest, t)
-            if not first <= t < end:
-                return
-            n = (t - first) // step
-            stamp = ns_stamp(t)
-            for msg in (sweep[n], *held):
-                msg.header.stamp = stamp
-                pubs[msg.valve].publish(msg)
-            if n + 1 > done:
-                done = n + 1
-                if progress is not None and (done % per_report == 0 or done == total):
-                    progress(done, total)
-
-        node.create_subscription(JointState, JOINTS_STATE, answer, 10)
+        answerer = _LockstepAnswerer(pubs, joint, codes, dac, round(options.dt * 1e9), first, end, progress,
+                                     max(1, round(live.progress_period / options.dt)))
+        node.create_subscription(JointState, JOINTS_STATE, answerer.answer, 10)
         moved = time.monotonic()
-        seen = latest
-        while latest < end:
+        seen = answerer.latest
+        while answerer.latest < end:
             rclpy.spin_once(node, timeout_sec=0.05)
             _check_alive(sup)
             now = time.monotonic()
-            if latest != seen:
-                seen, moved = latest, now
+            if answerer.latest != seen:
+                seen, moved = answerer.latest, now
             elif now - moved > live.up_timeout:
                 raise LiveSweepError(f"lockstep: no new joint state for {live.up_timeout:g} s at sim time "
-                                     f"{max(latest, 0) * 1e-9:.3f} s (sweep to {end * 1e-9:.3f} s)"
+                                     f"{max(answerer.latest, 0) * 1e-9:.3f} s (sweep to {end * 1e-9:.3f} s)"
                                      + (f" (see {sup.log_dir})" if sup.log_dir else ""))
         grace = time.monotonic() + live.end_grace
         while time.monotonic() < grace:
             rclpy.spin_once(node, timeout_sec=0.05)
         _check_alive(sup)
-        return done, 0
+        return answerer.done, 0
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

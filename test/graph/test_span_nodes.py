@@ -69,6 +69,17 @@ class SpanProbe(Probe):
         """Wait until every probe publisher and subscription is matched."""
         self.wait_matched(subscriptions=self.subscriptions, timeout=CONNECT)
 
+    @classmethod
+    def connected(cls, *nodes: Node, listen: tuple[type, str], publish: tuple[type, str]
+                  ) -> tuple[SpanProbe, list[Any], Any]:
+        """A probe around ``nodes``, listening to one topic and publishing on another, connected:
+        ``(probe, the heard messages, the publisher)``."""
+        probe = cls(*nodes)
+        heard = probe.listen(*listen)
+        publisher = probe.publisher(*publish)
+        probe.connect()
+        return probe, heard, publisher
+
 
 def says(text: str) -> Callable[[Status], bool]:
     """A status whose message contains ``text``."""
@@ -81,10 +92,8 @@ def params(**values: object) -> list[Parameter]:
 
 def test_span_command_refuses_bad_setpoints_and_keeps_the_last_good(ros):
     node = SpanCommand(parameter_overrides=params(max_extension_rate=1000.0, max_retraction_rate=1000.0))
-    probe = SpanProbe(node)
-    commands = probe.listen(SpanCommandMsg, "/span/command")
-    setpoint = probe.publisher(Float64, "/span/setpoint")
-    probe.connect()
+    probe, commands, setpoint = SpanProbe.connected(node, listen=(SpanCommandMsg, "/span/command"),
+                                                    publish=(Float64, "/span/setpoint"))
     for good, bad, why in [(40.0, math.nan, "not a finite number"), (45.0, math.inf, "not a finite number"),
                            (55.0, 90.0, "outside the operating domain"), (60.0, 10.0, "outside the")]:
         setpoint.publish(Float64(data=good))
@@ -165,10 +174,8 @@ def test_span_command_plays_a_packaged_csv_profile_by_relative_name(ros):
     name = "avian_profiles/extension_retraction_illustrative.csv"
     node = SpanCommand(parameter_overrides=params(**{"use_sim_time": True, "profile.kind": "csv",
                                                      "profile.csv": name, "profile.loop": True}))
-    probe = SpanProbe(node)
-    probe.listen(SpanCommandMsg, "/span/command")
-    clock = probe.publisher(Clock, "/clock")
-    probe.connect()
+    probe, _, clock = SpanProbe.connected(node, listen=(SpanCommandMsg, "/span/command"),
+                                          publish=(Clock, "/clock"))
     table = make_profile(ProfileParams(kind="csv", csv=name, loop=True), [CONFIG_DIR]).table
     values = []
     for k in range(1, 751):  # 15 s: extension, hold, retraction, hold, and into the second loop
@@ -184,10 +191,8 @@ def test_span_command_plays_a_packaged_csv_profile_by_relative_name(ros):
 
 def test_avian_mapping_numbers_flags_and_refusals(ros):
     node = AvianMapping()
-    probe = SpanProbe(node)
-    targets = probe.listen(WingTarget, "/wing/target")
-    command = probe.publisher(SpanCommandMsg, "/span/command")
-    probe.connect()
+    probe, targets, command = SpanProbe.connected(node, listen=(WingTarget, "/wing/target"),
+                                                  publish=(SpanCommandMsg, "/span/command"))
     sent = [0]
 
     def publish(span: float) -> None:
@@ -238,10 +243,8 @@ def wing_target(span: float) -> WingTarget:
 
 def test_inverse_kinematics_coupled_xy_and_unreachable_policies(ros):
     node = InverseKinematics()
-    probe = SpanProbe(node)
-    probe.listen(JointState, "/joints/target")
-    target = probe.publisher(WingTarget, "/wing/target")
-    probe.connect()
+    probe, _, target = SpanProbe.connected(node, listen=(JointState, "/joints/target"),
+                                           publish=(WingTarget, "/wing/target"))
 
     def solved(msg: WingTarget) -> list[float]:
         target.publish(msg)
@@ -277,10 +280,8 @@ def test_the_ik_runs_once_per_target_in_inverse_kinematics(ros, monkeypatch):
         if name.startswith("spanmorph_ros") and getattr(module, "inverse", None) is original:
             monkeypatch.setattr(module, "inverse", counted)
     mapping, ik = AvianMapping(), InverseKinematics()
-    probe = SpanProbe(mapping, ik)
-    probe.listen(JointState, "/joints/target")
-    command = probe.publisher(SpanCommandMsg, "/span/command")
-    probe.connect()
+    probe, _, command = SpanProbe.connected(mapping, ik, listen=(JointState, "/joints/target"),
+                                            publish=(SpanCommandMsg, "/span/command"))
     probe.spin_until(lambda: mapping.count_subscribers("/wing/target") >= 1, WAIT)
     for span in (30.0, 50.0, 70.0):
         command.publish(SpanCommandMsg(span_pct=span))
@@ -311,10 +312,8 @@ def test_a_params_file_setting_geometry_unreachable_is_refused(tmp_path):
 
 def test_forward_kinematics_reproduces_the_span(ros):
     node = InverseKinematics()
-    probe = SpanProbe(node)
-    probe.listen(WingTarget, "/wing/measured")
-    state = probe.publisher(JointState, "/joints/state")
-    probe.connect()
+    probe, _, state = SpanProbe.connected(node, listen=(WingTarget, "/wing/measured"),
+                                          publish=(JointState, "/joints/state"))
     coupled = KinematicsParams()
     for span, names in [(50.0, ("shoulder", "elbow")), (30.0, ("shoulder", "elbow", "wrist"))]:
         tip, joints = span_to_joints(span, MappingParams(), coupled)
@@ -347,10 +346,8 @@ def test_the_chain_in_real_processes_with_a_params_file(ros, tmp_path):
     try:
         for module in ("span_command", "avian_mapping", "inverse_kinematics"):
             supervisor.start(NodeSpec(module, module), config)
-        probe = SpanProbe()
-        joints = probe.listen(JointState, "/joints/target")
-        setpoint = probe.publisher(Float64, "/span/setpoint")
-        probe.connect()
+        probe, joints, setpoint = SpanProbe.connected(listen=(JointState, "/joints/target"),
+                                                      publish=(Float64, "/span/setpoint"))
         setpoint.publish(Float64(data=22.0))  # inside the widened domain only
         _, expected = span_to_joints(22.0, replace(MappingParams(), domain_lo=20.0), KinematicsParams())
         probe.spin_until(lambda: bool(joints) and joints[-1].position[0] == pytest.approx(expected.shoulder),

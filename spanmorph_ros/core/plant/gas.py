@@ -94,6 +94,17 @@ def series_conductance(c1: float, c2: float) -> float:
     return c1 * c2 / math.sqrt(c1 * c1 + c2 * c2)
 
 
+def _oriented(phi: Phi, scale: float) -> Flow:
+    """The signed :data:`Flow` of ``phi``: the higher pressure is upstream, a reverse flow negative."""
+
+    def flow(c: float, p1: float, p2: float) -> float:
+        if p1 >= p2:
+            return c * scale * p1 * phi(p2 / p1)
+        return -c * scale * p2 * phi(p1 / p2)
+
+    return flow
+
+
 def iso6358_flow(b: float, m: float, r_l: float, scale: float) -> Flow:
     """ISO 6358 mass flow with critical ratio ``b``, exponent ``m`` and laminar ratio ``r_l``.
 
@@ -107,19 +118,15 @@ def iso6358_flow(b: float, m: float, r_l: float, scale: float) -> Flow:
     root = m == 0.5  # the usual exponent: math.sqrt is faster than ** 0.5
     sqrt = math.sqrt
 
-    def flow(c: float, p1: float, p2: float) -> float:
-        if p1 >= p2:
-            up, r, k = p1, p2 / p1, c * scale
-        else:
-            up, r, k = p2, p1 / p2, -c * scale
+    def phi(r: float) -> float:
         if r <= b:
-            return k * up
+            return 1.0
         if r <= r_l:
             x = (r - b) * inv_span
-            return k * up * (sqrt(1.0 - x * x) if root else (1.0 - x * x) ** m)
-        return k * up * (1.0 - r) * lam
+            return sqrt(1.0 - x * x) if root else (1.0 - x * x) ** m
+        return (1.0 - r) * lam
 
-    return flow
+    return _oriented(phi, scale)
 
 
 def orifice_flow(gas: GasParams, scale: float) -> Flow:
@@ -132,16 +139,12 @@ def orifice_flow(gas: GasParams, scale: float) -> Flow:
     inv_k = 1.0 / gas.k
     e = (gas.k - 1.0) / gas.k
 
-    def flow(c: float, p1: float, p2: float) -> float:
-        if p1 >= p2:
-            up, r, k = p1, p2 / p1, c * scale
-        else:
-            up, r, k = p2, p1 / p2, -c * scale
+    def phi(r: float) -> float:
         if r <= r_crit:
-            return k * up
-        return k * up * ratio * r**inv_k * math.sqrt(max(0.0, 1.0 - r**e))
+            return 1.0
+        return ratio * r**inv_k * math.sqrt(max(0.0, 1.0 - r**e))
 
-    return flow
+    return _oriented(phi, scale)
 
 
 def make_flow(model: str, b: float, m: float, r_l: float, gas: GasParams) -> Flow:
