@@ -18,6 +18,7 @@ NODES = [
     "joint_pid",
     "potentiometer_publisher",
     "recorder",
+    "rig_container",
     "valve_driver",
 ]
 """Console scripts: each node's executable has the name of its module under spanmorph_ros.nodes."""

@@ -52,6 +52,7 @@ span_command:
 inverse_kinematics:
   ros__parameters:
     unreachable_policy: clamp
+    fk_rate: 0.0                       # [Hz] /wing/measured at most this often, by stamps (0: every state)
 
 potentiometer_publisher:
   ros__parameters:

@@ -10,6 +10,7 @@ shell-quoted string:
     ros2 launch spanmorph_ros rig.launch.py backend:=serial port:=/dev/ttyACM0 record:=true
     ros2 launch spanmorph_ros rig.launch.py params:='gains.yaml more.yaml' \\
         set:='span_command:profile.kind:=sine joint_pid_shoulder:pid.kp:=12.0'
+    ros2 launch spanmorph_ros rig.launch.py lockstep:=true composed:=true   # one process
 
 A node that fails while the graph runs (a bad parameter, a crash) stops every other node and
 ``ros2 launch`` exits 1, as bringup does; Ctrl-C stops the graph with exit 0, and so does a node

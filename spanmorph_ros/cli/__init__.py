@@ -18,14 +18,17 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
-__all__ = ["SUBCOMMANDS", "UsageError", "main", "number", "params_file", "pathname"]
+if TYPE_CHECKING:
+    from spanmorph_ros.graph.description import Argument
+
+__all__ = ["SUBCOMMANDS", "UsageError", "add_option", "main", "number", "params_file", "pathname"]
 
 SUBCOMMANDS: dict[str, str] = {
     "map": "span -> tip target -> joint angles, with the FK check",
     "experiment": "offline experiments on the simulated rig (Figs 5-7 and general sine)",
-    "bringup": "start the rig graph (sim or serial) as separate processes",
+    "bringup": "start the rig graph (sim or serial), as separate processes or composed in one",
     "setpoint": "publish a span setpoint, or switch the span profile at run time",
     "record": "record topics to a rosbag2 (MCAP) bag",
     "bag": "inspect, check, replay or recover bags (info, verify, play, recover)",
@@ -82,6 +85,21 @@ def pathname(text: str) -> Path:
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty path is not allowed; give a file or folder name")
     return Path(text)
+
+
+def add_option(p: argparse.ArgumentParser | argparse._MutuallyExclusiveGroup, a: Argument) -> None:
+    """Graph argument ``a`` as an option (``--name``), typed as :meth:`Argument.parse` types the launch
+    string; used by ``spanmorph bringup`` and the ``rig_container`` executable."""
+    help_text = f"{a.description} (default: {a.default})" if a.default else a.description
+    if a.kind == "flag":
+        p.add_argument(a.option, dest=a.name, action="store_true", help=a.description)
+    elif a.kind == "list":
+        p.add_argument(a.option, dest=a.name, action="append", default=[], metavar=a.metavar,
+                       help=f"{a.description} (repeatable)")
+    else:
+        typed = {"path": pathname, "number": float, "text": str}[a.kind]
+        p.add_argument(a.option, dest=a.name, type=typed, choices=a.choices, metavar=a.metavar,
+                       default=typed(a.default) if a.default else None, help=help_text)
 
 
 def params_file(file: Path, flag: str = "--config") -> Path:

@@ -1,4 +1,4 @@
-"""``spanmorph bringup``: start the whole rig graph as separate processes, like ``ros2 launch``.
+"""``spanmorph bringup``: start the rig graph, like ``ros2 launch``: a process per node, or composed.
 
 Prints each node as it joins the ROS graph (the recorder, with ``--record``, before the rig's nodes
 start, so the bag has the run from its first message), reports any that exit, and on Ctrl-C (or after
@@ -31,9 +31,10 @@ import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
-from spanmorph_ros.cli import UsageError, number, pathname
-from spanmorph_ros.graph import Graph, GraphError, Supervisor, build_graph
-from spanmorph_ros.graph.description import RECORDER, Argument, arguments
+from spanmorph_ros.cli import UsageError, add_option, number, pathname
+from spanmorph_ros.graph import Graph, GraphError, NodeSpec, Supervisor, build_graph
+from spanmorph_ros.graph.description import CONTAINER, RECORDER, arguments
+from spanmorph_ros.graph.supervisor import executable
 from spanmorph_ros.ros.dds import DISCOVERY_ENV
 
 if TYPE_CHECKING:
@@ -73,27 +74,13 @@ class _Serial(argparse.Action):
         namespace.backend, namespace.port = "serial", values
 
 
-def _add(p: argparse.ArgumentParser | argparse._MutuallyExclusiveGroup, a: Argument) -> None:
-    """``a`` as an option of bringup, typed as :meth:`Argument.parse` types the launch string."""
-    help_text = f"{a.description} (default: {a.default})" if a.default else a.description
-    if a.kind == "flag":
-        p.add_argument(a.option, dest=a.name, action="store_true", help=a.description)
-    elif a.kind == "list":
-        p.add_argument(a.option, dest=a.name, action="append", default=[], metavar=a.metavar,
-                       help=f"{a.description} (repeatable)")
-    else:
-        typed = {"path": pathname, "number": float, "text": str}[a.kind]
-        p.add_argument(a.option, dest=a.name, type=typed, choices=a.choices, metavar=a.metavar,
-                       default=typed(a.default) if a.default else None, help=help_text)
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``bringup`` subcommand: the graph's arguments (description.arguments) and bringup's own."""
-    p = sub.add_parser("bringup", help="start the rig graph (sim or serial) as separate processes",
+    p = sub.add_parser("bringup", help="start the rig graph (sim or serial): a process per node, or composed",
                        description=__doc__)
     backend = p.add_mutually_exclusive_group()
     for a in arguments():
-        _add(backend if a.name == "backend" else p, a)
+        add_option(backend if a.name == "backend" else p, a)
     backend.add_argument("--sim", dest="backend", action="store_const", const="sim",
                          default=argparse.SUPPRESS, help="shorthand for --backend sim")
     backend.add_argument("--serial", action=_Serial, metavar="PORT", default=argparse.SUPPRESS,
@@ -124,12 +111,14 @@ def _observer(name: str) -> Iterator[Node]:
         rclpy.try_shutdown()
 
 
-def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str]) -> list[str]:
+def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str],
+            gated: set[str] | frozenset[str] = frozenset()) -> list[str]:
     """Print each node as it appears in the graph within ``timeout`` [s]; return those that never did.
 
-    The valve driver counts as up once it has also reported its backend on /diagnostics: its node
-    joins the graph before the backend reaches the rig (a serial port that cannot be opened ends it
-    then). A node that exits meanwhile is printed once and added to ``reported``.
+    A node of ``gated`` (the valve driver) counts as up once it has also reported its backend on
+    /diagnostics: its node joins the graph before the backend reaches the rig (a serial port that
+    cannot be opened ends it then). A process that exits meanwhile is printed once and added to
+    ``reported``.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -141,7 +130,6 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
 
     with _observer("spanmorph_bringup") as observer:
         observer.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 50)
-        gated = {c.spec.name for c in sup.children if c.spec.module == "valve_driver"}
         t0 = time.monotonic()
         missing = list(names)
         while missing and time.monotonic() - t0 < timeout:
@@ -155,7 +143,7 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
 def _announce_up(sup: Supervisor, missing: list[str], present: set[str], t0: float) -> list[str]:
     """Print each of ``missing`` that is ``present`` as up (``t0``: monotonic start [s]); return the rest."""
     for name in [n for n in missing if n in present]:
-        child = next(c for c in sup.children if c.spec.name == name)
+        child = next((c for c in sup.children if c.spec.name == name), sup.children[-1])  # or the container
         print(f"[bringup] up: /{name} (pid {child.proc.pid}) after {time.monotonic() - t0:.1f} s",
               flush=True)
     return [n for n in missing if n not in present]
@@ -305,9 +293,14 @@ def start_graph(sup: Supervisor, graph: Graph, reported: set[str]) -> bool:
     """
     missing = _start_recorder(sup, graph, reported)
     rig = [s for s in graph.nodes if s.module != RECORDER]
-    for spec in rig:
-        sup.start(spec, graph.params_files)
-    missing += wait_up(sup, [s.name for s in rig], UP_TIMEOUT, reported)
+    if graph.container is not None:
+        sup.start(NodeSpec(CONTAINER, CONTAINER), graph.params_files,
+                  argv=[*executable(CONTAINER), *graph.container])
+    else:
+        for spec in rig:
+            sup.start(spec, graph.params_files)
+    missing += wait_up(sup, [s.name for s in rig], UP_TIMEOUT, reported,
+                       {s.name for s in rig if s.module == "valve_driver"})
     report_exits(sup, reported, STARTING_EXIT)
     exited = sorted(reported)
     if missing or exited:
@@ -350,7 +343,7 @@ def supervise(args: argparse.Namespace, sup: Supervisor, reported: set[str]) -> 
 
 def stop_graph(sup: Supervisor, reported: set[str], summary: bool) -> None:
     """Stop every child (SIGKILL after STOP_TIMEOUT s), print each unreported failure and, with
-    ``summary``, how many nodes stopped in how many seconds."""
+    ``summary``, how many processes stopped in how many seconds."""
     t0 = time.monotonic()
     codes = sup.stop_all(timeout=STOP_TIMEOUT)
     for name, code in codes.items():
@@ -359,4 +352,4 @@ def stop_graph(sup: Supervisor, reported: set[str], summary: bool) -> None:
                 else f"stopped with code {code}"
             print(f"[bringup] /{name} {how}", file=sys.stderr, flush=True)
     if summary:
-        print(f"[bringup] stopped {len(codes)} nodes in {time.monotonic() - t0:.1f} s", flush=True)
+        print(f"[bringup] stopped {len(codes)} processes in {time.monotonic() - t0:.1f} s", flush=True)

@@ -22,13 +22,15 @@ from spanmorph_ros.core.config import ConfigError, Spec, check_value, parse_valu
 from spanmorph_ros.graph.parameters import NODE_PARAMETERS, check_files, check_set
 from spanmorph_ros.ros.dds import DEFAULT_DISCOVERY, DISCOVERY_ENV, DISCOVERY_RANGES
 
-__all__ = ["BACKENDS", "BAG_DIR", "DEFAULT_RATE", "RECORDER", "Argument", "Graph", "GraphError",
-           "GraphValues", "Kind", "NodeSpec", "Override", "arguments", "build_graph", "parameter_values",
-           "parse_launch", "parse_overrides", "rig_graph"]
+__all__ = ["BACKENDS", "BAG_DIR", "CONTAINER", "DEFAULT_RATE", "NOT_COMPOSED", "RECORDER", "Argument",
+           "Graph", "GraphError", "GraphValues", "Kind", "NodeSpec", "Override", "arguments", "build_graph",
+           "container_argv", "parameter_values", "parse_launch", "parse_overrides", "rig_graph"]
 
 BACKENDS = tuple(BACKEND_MODULES)
 RECORDER = "recorder"
 """Module and node name of the recorder, which runs only with ``record``."""
+CONTAINER = "rig_container"
+"""Module (executable) and process name of the composed graph (``composed``)."""
 DEFAULT_RATE = 1.0
 """The simulation's real-time factor without ``rate`` (real time)."""
 BAG_DIR = Path("bags")
@@ -140,6 +142,11 @@ def arguments() -> tuple[Argument, ...]:
         Argument("discovery_range", f"{DISCOVERY_ENV} of every node; the default is the environment's, "
                  f"or {DEFAULT_DISCOVERY} (never leaves loopback) when unset",
                  os.environ.get(DISCOVERY_ENV) or DEFAULT_DISCOVERY, choices=DISCOVERY_RANGES),
+        Argument("composed", f"every rig node in one process ({CONTAINER}), on one single-threaded "
+                 "executor; the recorder stays a process of its own", "false", "flag"),
+        Argument("only", "start only these nodes of the rig (node names), e.g. the board side of a "
+                 "two-host split", kind="list", metavar="NODE"),
+        Argument("skip", "start every node of the rig but these (node names)", kind="list", metavar="NODE"),
     )
 
 
@@ -201,6 +208,9 @@ class Graph:
     discovery_range: str
     bag: Path | None
     """The recorder's bag folder, when recording."""
+    container: tuple[str, ...] | None = None
+    """With ``composed``: the options of :data:`CONTAINER`, which runs every node but the recorder
+    in one process (:func:`container_argv`); None: a process per node."""
     notes: tuple[str, ...] = ()
     """One line each: what the params files set that this graph does not use (to print)."""
 
@@ -230,6 +240,9 @@ class GraphValues(TypedDict):
     lockstep: bool
     set: Sequence[str]
     discovery_range: str
+    composed: bool
+    only: Sequence[str]
+    skip: Sequence[str]
 
 
 def _with_defaults(values: Mapping[str, object]) -> GraphValues:
@@ -289,8 +302,10 @@ def _bag_folder(bag: Path | str | None) -> Path:
 
 
 def _check_settings(rate: float, overrides: Sequence[Override], files: Sequence[Path],
-                    nodes: Sequence[NodeSpec], optional: Mapping[str, str]) -> list[str]:
-    """Check ``rate`` [1], each ``set`` and each params file against ``nodes`` (not started: ``optional``).
+                    nodes: Sequence[NodeSpec], optional: Mapping[str, NodeSpec], why: Mapping[str, str]
+                    ) -> list[str]:
+    """Check ``rate`` [1], each ``set`` and each params file against ``nodes`` (not started:
+    ``optional``, by name, for the reason ``why`` gives).
 
     Returns:
         The notes of :func:`~spanmorph_ros.graph.parameters.check_files`.
@@ -301,8 +316,8 @@ def _check_settings(rate: float, overrides: Sequence[Override], files: Sequence[
     try:
         check_value(float, rate, _rate_spec(), "rate")
         for o in overrides:
-            check_set(o.item, o.node, o.param, o.value, nodes, optional)
-        return check_files(files, nodes, [*nodes, *(NodeSpec(name, name) for name in optional)])
+            check_set(o.item, o.node, o.param, o.value, nodes, why)
+        return check_files(files, nodes, [*nodes, *optional.values()])
     except ConfigError as exc:
         raise GraphError(str(exc)) from None
 
@@ -345,12 +360,58 @@ def build_graph(values: Mapping[str, object]) -> Graph:
     _check_choices(v)
     _check_combination(v)
     files = _params_files(v["config"], v["params"])
-    nodes = rig_graph(v["backend"], v["port"] or None)
+    rig = rig_graph(v["backend"], v["port"] or None)
+    nodes = _selected(rig, v["only"], v["skip"])
+    optional = {n.name: n for n in rig if n not in nodes}
+    why = dict.fromkeys(optional, "not started: only/skip")
     bag = _bag_folder(v["bag"]) if v["record"] else None
+    recorder = NodeSpec(RECORDER, RECORDER, {"output": str(bag), "all_topics": "true"})
     if bag is not None:
-        nodes.append(NodeSpec(RECORDER, RECORDER, {"output": str(bag), "all_topics": "true"}))
-    optional = {} if v["record"] else {RECORDER: "it runs only with record"}
+        nodes.append(recorder)
+    else:
+        optional[RECORDER], why[RECORDER] = recorder, "it runs only with record"
     overrides = parse_overrides(v["set"])
-    notes = _check_settings(v["rate"], overrides, files, nodes, optional)
+    notes = _check_settings(v["rate"], overrides, files, nodes, optional, why)
+    container = tuple(container_argv(v)) if v["composed"] else None
     return Graph(tuple(_configured(node, v, overrides) for node in nodes), files, v["discovery_range"], bag,
-                 tuple(notes))
+                 container, tuple(notes))
+
+
+NOT_COMPOSED = ("record", "bag", "composed")
+"""The arguments :data:`CONTAINER` does not take: the recorder runs beside it."""
+
+
+def container_argv(values: Mapping[str, object]) -> list[str]:
+    """The options of :data:`CONTAINER` for typed argument values by name (missing: the default), all
+    but :data:`NOT_COMPOSED`: it builds the same graph from them."""
+    v = _with_defaults(values)
+    argv: list[str] = []
+    for a in arguments():
+        value = cast(Mapping[str, object], v)[a.name]
+        if a.name in NOT_COMPOSED or value is None or value == "" or value is False:
+            continue
+        if a.kind == "flag":
+            argv.append(a.option)
+        elif a.kind == "list":
+            argv += [f"{a.option}={item}" for item in cast(Sequence[str], value)]
+        else:
+            argv.append(f"{a.option}={value}")
+    return argv
+
+
+def _selected(rig: Sequence[NodeSpec], only: Sequence[str], skip: Sequence[str]) -> list[NodeSpec]:
+    """The nodes of ``rig`` to start: those named in ``only`` (all if empty), less those in ``skip``.
+
+    Raises:
+        GraphError: a name that is no node of the rig, both lists given, or no node left.
+    """
+    names = [n.name for n in rig]
+    for name in [*only, *skip]:
+        if name not in names:
+            raise GraphError(f"only/skip: {name!r} is no node of the rig ({', '.join(names)})")
+    if only and skip:
+        raise GraphError("only and skip: give one of them")
+    nodes = [n for n in rig if (not only or n.name in only) and n.name not in skip]
+    if not nodes:
+        raise GraphError("skip: no node of the rig is left to start")
+    return nodes

@@ -15,6 +15,8 @@ from typing import Any, Protocol
 
 from spanmorph_ros.config_files import PACKAGE
 from spanmorph_ros.graph.description import (
+    CONTAINER,
+    RECORDER,
     arguments,
     build_graph,
     parameter_values,
@@ -51,7 +53,9 @@ def launch_arguments() -> list[dict[str, Any]]:
 def launch_nodes(values: Mapping[str, str]) -> list[dict[str, Any]]:
     """Keyword arguments of one ``launch_ros.actions.Node`` per node, for these launch strings by name.
 
-    Each node reads the params files, then its own parameters, typed as bringup's overlay types them:
+    With ``composed``, the rig's nodes are one process, :data:`CONTAINER` with the graph's options
+    (the recorder, when recording, stays a node of its own). Otherwise each node reads the params
+    files, then its own parameters, typed as bringup's overlay types them:
     launch_ros writes this dict as given (it does not parse plain strings) to a params file read last,
     under the node's name because the namespace is given (without it, under ``/**``, which loses to
     the rig YAML's per-node sections whatever the order). Launch labels each process by its node
@@ -66,11 +70,17 @@ def launch_nodes(values: Mapping[str, str]) -> list[dict[str, Any]]:
     for note in graph.notes:
         print(f"[rig.launch.py] note: {note}", file=sys.stderr)
     files = [str(p) for p in graph.params_files]
-    return [{"package": PACKAGE, "executable": node.module, "name": node.name, "namespace": "/",
-             "exec_name": node.name,
-             "parameters": [*files, *([parameter_values(node.params)] if node.params else [])],
-             "additional_env": {DISCOVERY_ENV: graph.discovery_range},
-             "output": "screen", "on_exit": on_node_exit} for node in graph.nodes]
+    env = {DISCOVERY_ENV: graph.discovery_range}
+    nodes = [node for node in graph.nodes if graph.container is None or node.module == RECORDER]
+    container = [] if graph.container is None else [
+        {"package": PACKAGE, "executable": CONTAINER, "exec_name": CONTAINER,
+         "arguments": list(graph.container), "additional_env": env, "output": "screen",
+         "on_exit": on_node_exit}]
+    return [*[{"package": PACKAGE, "executable": node.module, "name": node.name, "namespace": "/",
+               "exec_name": node.name,
+               "parameters": [*files, *([parameter_values(node.params)] if node.params else [])],
+               "additional_env": env, "output": "screen", "on_exit": on_node_exit} for node in nodes],
+            *container]
 
 
 def on_node_exit(event: _ProcessExited, context: _Context) -> list[Any] | None:

@@ -25,7 +25,8 @@ from spanmorph_ros.config_files import PACKAGE
 from spanmorph_ros.graph.description import NodeSpec, parameter_values
 from spanmorph_ros.ros.dds import DEFAULT_DISCOVERY, DISCOVERY_ENV
 
-__all__ = ["STACK_DUMP_WAIT", "Child", "Supervisor", "executable", "node_argv", "ros_env", "write_overlay"]
+__all__ = ["STACK_DUMP_WAIT", "Child", "Supervisor", "executable", "node_argv", "ros_args", "ros_env",
+           "write_overlay"]
 
 STACK_DUMP_WAIT = 0.2
 """Time a node that did not stop gets to print its stacks (SIGUSR1) before it is SIGKILLed [s]."""
@@ -56,8 +57,14 @@ def node_argv(spec: NodeSpec, config: Path | Sequence[Path], overlay: Path | Non
     YAML, then gains written by ``spanmorph tune``). rcl gives a params file precedence over
     ``-p`` rules, so per-node values go into an overlay file read last (see :func:`write_overlay`).
     """
+    return [*executable(spec.module), *ros_args(spec, config, overlay)]
+
+
+def ros_args(spec: NodeSpec, config: Path | Sequence[Path], overlay: Path | None = None) -> list[str]:
+    """The ``--ros-args`` of ``spec``'s node: its name, then ``config`` and ``overlay`` as params files
+    (a node's ``cli_args`` when it runs in a container)."""
     files = [config] if isinstance(config, (str, Path)) else list(config)
-    args = [*executable(spec.module), "--ros-args", "-r", f"__node:={spec.name}"]
+    args = ["--ros-args", "-r", f"__node:={spec.name}"]
     for path in [*files, *([overlay] if overlay is not None else [])]:
         args += ["--params-file", str(path)]
     return args

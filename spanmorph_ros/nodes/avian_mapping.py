@@ -28,7 +28,7 @@ from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import PUBLISH_DEPTH, SPAN_COMMAND, WING_TARGET
 
-__all__ = ["AvianMapping", "main"]
+__all__ = ["NODE_CLASS", "AvianMapping", "main"]
 
 
 class AvianMapping(Node):
@@ -60,6 +60,10 @@ class AvianMapping(Node):
             self._health.set("mapping", WARN, "span saturated to the domain", values)
         else:
             self._health.set("mapping", OK, "mapping", values)
+
+
+NODE_CLASS = AvianMapping
+"""The node this module runs (``rig_container`` builds it with its process' ``--ros-args``)."""
 
 
 def main() -> None:

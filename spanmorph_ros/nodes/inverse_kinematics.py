@@ -12,12 +12,13 @@ the target's stamp) in the mode ``geometry.ik_mode``. An unreachable target is h
 A target that is not finite counts as unreachable under ``hold``; under ``clamp`` nothing is
 published for it (ERROR). This is the one place the IK runs: avian_mapping maps span -> tip only.
 
-FK (while ``/wing/measured`` has a reader): each JointState on ``/joints/state`` (by joint name;
+FK (while ``/wing/measured`` has a reader, at most ``fk_rate`` times per second of the states'
+stamps; 0: every state): each JointState on ``/joints/state`` (by joint name;
 without a ``wrist`` entry the linked modes take wrist = elbow) gives the measured tip pose and span
 (x3 / span_map.x_max) on ``/wing/measured`` (WingTarget with the state's header, reachable true,
 clamped false).
 
-Parameters: ``unreachable_policy``, ``geometry.*`` (:class:`KinematicsParams`), ``span_map.*``
+Parameters: ``unreachable_policy``, ``fk_rate``, ``geometry.*`` (:class:`KinematicsParams`), ``span_map.*``
 (:class:`MappingParams`, for x_max).
 """
 
@@ -35,7 +36,7 @@ from spanmorph_ros.core.config import param
 from spanmorph_ros.core.joints import ALL_JOINTS, with_wrist
 from spanmorph_ros.core.kinematics import KinematicsParams, UnreachableError, forward, inverse
 from spanmorph_ros.core.mapping import MappingParams, span_from_x3
-from spanmorph_ros.ros.convert import MalformedJointState, check_joint_state
+from spanmorph_ros.ros.convert import MalformedJointState, check_joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
 from spanmorph_ros.ros.runner import run
@@ -47,7 +48,7 @@ from spanmorph_ros.ros.topics import (
     WING_TARGET,
 )
 
-__all__ = ["InverseKinematics", "InverseKinematicsParams", "main"]
+__all__ = ["NODE_CLASS", "InverseKinematics", "InverseKinematicsParams", "main"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,8 @@ class InverseKinematicsParams:
     unreachable_policy: str = param(
         "clamp", "unreachable target: publish the clamped solution (WARN) or hold the last good one (ERROR)",
         choices=("clamp", "hold"))
+    fk_rate: float = param(0.0, "FK of /joints/state at most this often, by the states' stamps (0: every "
+                           "state)", unit="Hz", lo=0.0, hi=10000.0)
 
 
 class InverseKinematics(Node):
@@ -69,6 +72,7 @@ class InverseKinematics(Node):
         self._geometry = bind(self, KinematicsParams, "geometry.")
         self._mapping = bind(self, MappingParams, "span_map.")
         self._last_good: JointState | None = None
+        self._last_fk: int | None = None  # stamp [ns] of the latest state measured
         self._joints_pub = self.create_publisher(JointState, JOINTS_TARGET, PUBLISH_DEPTH)
         self._measured_pub = self.create_publisher(WingTarget, WING_MEASURED, PUBLISH_DEPTH)
         self.create_subscription(WingTarget, WING_TARGET, self._on_target, 10)
@@ -105,9 +109,21 @@ class InverseKinematics(Node):
         else:
             self._health.set("ik", OK, "solving", values)
 
+    def _fk_due(self, stamp: int) -> bool:
+        """Whether the state stamped ``stamp`` [ns] is measured under ``fk_rate``: one at least 3/4 of
+        the FK period after the last one measured (so 50 Hz of 100 Hz states is every other one,
+        despite stamp jitter), or stamped before it (a replay restarted)."""
+        rate = self._params.value.fk_rate
+        if rate <= 0.0 or self._last_fk is None:
+            return True
+        elapsed = stamp - self._last_fk
+        return elapsed < 0 or elapsed >= 0.75e9 / rate
+
     def _on_state(self, msg: JointState) -> None:
         if not self._measured_pub.get_subscription_count():
             return  # no reader of /wing/measured: nothing to compute
+        if not self._fk_due(stamp_ns(msg.header.stamp)):
+            return
         geometry = self._geometry.value
         try:
             check_joint_state(msg)
@@ -132,7 +148,12 @@ class InverseKinematics(Node):
                          theta3=tip.theta3, ik_mode=geometry.ik_mode, reachable=True, clamped=False)
         out.header = msg.header
         self._measured_pub.publish(out)
+        self._last_fk = stamp_ns(msg.header.stamp)
         self._health.set("fk", OK, "measuring", {"span_pct": out.span_pct})
+
+
+NODE_CLASS = InverseKinematics
+"""The node this module runs (``rig_container`` builds it with its process' ``--ros-args``)."""
 
 
 def main() -> None:

@@ -77,7 +77,7 @@ from spanmorph_ros.ros.topics import (
     VALVE_COMMAND,
 )
 
-__all__ = ["ISSUE_HOLD", "STATUS", "JointPid", "WatchdogParams", "main"]
+__all__ = ["ISSUE_HOLD", "NODE_CLASS", "STATUS", "JointPid", "WatchdogParams", "main"]
 
 STATUS = "control"
 """Name of this node's diagnostic status (shown as ``<node name>: control``)."""
@@ -341,6 +341,10 @@ class JointPid(Node):
         if rclpy.ok(context=self.context):
             self._publish_command(self._pid.u_center)
             self._command_pub.wait_for_all_acked(Duration(seconds=0.5))
+
+
+NODE_CLASS = JointPid
+"""The node this module runs (``rig_container`` builds it with its process' ``--ros-args``)."""
 
 
 def main() -> None:

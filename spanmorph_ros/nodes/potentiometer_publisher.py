@@ -46,7 +46,7 @@ from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import JOINTS_STATE, PUBLISH_DEPTH, RIG_RAW
 
-__all__ = ["STATUS", "MonitorParams", "PotentiometerPublisher", "main"]
+__all__ = ["NODE_CLASS", "STATUS", "MonitorParams", "PotentiometerPublisher", "main"]
 
 STATUS = "potentiometers"
 """Name of this node's diagnostic status (shown as ``<node name>: potentiometers``)."""
@@ -185,6 +185,10 @@ class PotentiometerPublisher(Node):
     def _now(self) -> int:
         """Steady time [ns]: the age source of the raw freshness and the rate."""
         return self._steady.now().nanoseconds
+
+
+NODE_CLASS = PotentiometerPublisher
+"""The node this module runs (``rig_container`` builds it with its process' ``--ros-args``)."""
 
 
 def main() -> None:

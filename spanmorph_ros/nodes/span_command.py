@@ -43,7 +43,7 @@ from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import PUBLISH_DEPTH, RIG_RAW, SPAN_COMMAND, SPAN_SETPOINT
 
-__all__ = ["PROFILE_PREFIX", "SpanCommand", "SpanCommandParams", "main"]
+__all__ = ["NODE_CLASS", "PROFILE_PREFIX", "SpanCommand", "SpanCommandParams", "main"]
 
 PROFILE_PREFIX = "profile."
 
@@ -168,6 +168,10 @@ class SpanCommand(Node):
             self._health.set("command", WARN, "profile saturated at the span domain", values)
         else:
             self._health.set("command", OK, "rate limited" if command != goal else "tracking", values)
+
+
+NODE_CLASS = SpanCommand
+"""The node this module runs (``rig_container`` builds it with its process' ``--ros-args``)."""
 
 
 def main() -> None:

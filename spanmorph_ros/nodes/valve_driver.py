@@ -83,8 +83,8 @@ from spanmorph_ros.ros.params import bind, declare_choice
 from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, RIG_PRESSURE, RIG_RAW, VALVE_COMMAND
 
-__all__ = ["END_CLOCK_PERIOD", "HANDSHAKE_PERIOD", "REFRESH_PERIOD", "SLOW_FRACTION", "U32", "VALVE_STATES",
-           "ClockParams", "DriverParams", "ValveDriver", "main"]
+__all__ = ["END_CLOCK_PERIOD", "HANDSHAKE_PERIOD", "NODE_CLASS", "REFRESH_PERIOD", "SLOW_FRACTION", "U32",
+           "VALVE_STATES", "ClockParams", "DriverParams", "ValveDriver", "main"]
 
 T = TypeVar("T")
 
@@ -499,6 +499,10 @@ class ValveDriver(Node):
             print(f"[valve_driver] {self._gate.tally(self._sim_ns).line()}", file=sys.stderr, flush=True)
         self.backend.centre()
         self.backend.close()
+
+
+NODE_CLASS = ValveDriver
+"""The node this module runs (``rig_container`` builds it with its process' ``--ros-args``)."""
 
 
 def main() -> None:

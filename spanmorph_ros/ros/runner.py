@@ -43,6 +43,7 @@ import signal
 import socket
 import sys
 import threading
+import traceback
 from collections.abc import Callable, Sequence
 from types import FrameType
 
@@ -59,7 +60,7 @@ from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.graph.parameters import check_overrides
 from spanmorph_ros.ros import dds
 
-__all__ = ["SHUTDOWN_GRACE", "SPIN_SLICE", "executor_for", "run"]
+__all__ = ["SHUTDOWN_GRACE", "SPIN_SLICE", "executor_for", "raising_node", "run", "run_nodes"]
 
 SPIN_SLICE = 0.05
 """Longest time between two looks at the stop flag [s]: bounds the reaction to SIGINT/SIGTERM."""
@@ -121,11 +122,25 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None, events
 
     The hook runs whether or not the context is still up, so it must not assume it can publish; if
     it raises, the rest of the teardown still runs, then the exception propagates. Returns the exit
-    code: 0, or 2 for invalid parameters, from the core's validation or rclpy's own type and range
-    checks (printed as one line). The stop deadline is disarmed on return (see the module docstring).
+    code: 0, 2 for invalid parameters, from the core's validation or rclpy's own type and range
+    checks (printed as one line), 1 if a callback raised (printed with the node's name and the
+    traceback). The stop deadline is disarmed on return (see the module docstring).
 
     Discovery and sockets stay on loopback unless the environment widens the range explicitly
     (:func:`spanmorph_ros.ros.dds.init`).
+    """
+    return run_nodes([make_node], args, events)
+
+
+def run_nodes(makers: Sequence[Callable[[], Node]], args: Sequence[str] | None = None,
+              events: bool = True) -> int:
+    """:func:`run` for several nodes in one process, on one single-threaded executor (composition).
+
+    The nodes are built in order. Invalid parameters in any of them end the run (code 2) with the
+    ones already built torn down; any other error of a constructor propagates after that teardown.
+    At the stop every node's ``shutdown()`` hook runs, last built first (a PID centres its valve
+    before the driver stops), then the nodes are destroyed. A node whose callback raises stops the
+    process: its name and the traceback are printed, every node is torn down, the code is 1.
     """
     faulthandler.enable(all_threads=True)  # a crash (SIGSEGV, SIGABRT...) in native code prints the stacks
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where is it stuck?
@@ -135,16 +150,17 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None, events
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     deadline = _StopDeadline()
-    node: Node | None = None
+    nodes: list[Node] = []
     executor: Executor | None = None
     code = 0
     try:
-        node = make_node()
-        check_overrides(node)  # a key in its params files that no node declares is an error, not ignored
-        executor = executor_for(node, events)
-        executor.add_node(node)
-        while not stop.set and rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_SLICE)
+        for make in makers:
+            nodes.append(make())
+            check_overrides(nodes[-1])  # a key in its params files that no node declares is an error
+        executor = executor_for(nodes, events)
+        for node in nodes:
+            executor.add_node(node)
+        code = _spin(executor, stop, nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ConfigError, ParameterException) as exc:
@@ -155,28 +171,66 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None, events
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         deadline.arm()  # already armed if a signal began the stop
         try:
-            _teardown(node, executor, context)
+            _teardown(nodes, executor, context)
         finally:
             deadline.disarm()
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
     return code
 
 
-def executor_for(node: Node, events: bool = True) -> Executor:
-    """The EventsExecutor if ``events`` and the node has no guard condition, else SingleThreadedExecutor."""
-    return EventsExecutor() if events and next(node.guards, None) is None else SingleThreadedExecutor()
-
-
-def _teardown(node: Node | None, executor: Executor | None, context: Context) -> None:
-    """The node's ``shutdown()`` hook, then its ROS entities, the executor and the ROS context."""
+def _spin(executor: Executor, stop: _StopFlag, nodes: Sequence[Node]) -> int:
+    """Spin until the stop flag is set or the context goes: 0; 1 (printed) if a callback raised."""
     try:
-        hook = getattr(node, "shutdown", None)
-        if callable(hook):
-            hook()
+        while not stop.set and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_SLICE)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        raise
+    except Exception as exc:  # a callback raised: name its node; the caller stops them all
+        print(f"error: node /{raising_node(exc, nodes)} raised {type(exc).__name__}: {exc}", file=sys.stderr)
+        traceback.print_exception(exc, file=sys.stderr)
+        return 1
+    return 0
+
+
+def raising_node(exc: BaseException, nodes: Sequence[Node]) -> str:
+    """The name of the node of ``nodes`` whose method raised ``exc`` (the innermost on its traceback);
+    ``"?"`` if no frame of the traceback belongs to one of them."""
+    name = "?"
+    tb = exc.__traceback__
+    while tb is not None:
+        owner = tb.tb_frame.f_locals.get("self")
+        name = next((node.get_name() for node in nodes if node is owner), name)
+        tb = tb.tb_next
+    return name
+
+
+def executor_for(nodes: Node | Sequence[Node], events: bool = True) -> Executor:
+    """The EventsExecutor if ``events`` and no node has a guard condition, else SingleThreadedExecutor."""
+    many = [nodes] if isinstance(nodes, Node) else nodes
+    plain = events and all(next(node.guards, None) is None for node in many)
+    return EventsExecutor() if plain else SingleThreadedExecutor()
+
+
+def _teardown(nodes: Sequence[Node], executor: Executor | None, context: Context) -> None:
+    """Each node's ``shutdown()`` hook (last built first), then the ROS entities, executor and context."""
+    try:
+        _shutdown_hooks(list(reversed(nodes)))
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         if executor is not None:
             executor.shutdown()  # before the context goes: a later Executor.__del__ would find it destroyed
         rclpy.try_shutdown()
         context.destroy()  # rcl/rmw context fini, DDS participant: here, not in the interpreter's GC
+
+
+def _shutdown_hooks(nodes: Sequence[Node]) -> None:
+    """Call each node's ``shutdown()`` hook in order; every hook runs even if an earlier one raised."""
+    if not nodes:
+        return
+    try:
+        hook = getattr(nodes[0], "shutdown", None)
+        if callable(hook):
+            hook()
+    finally:
+        _shutdown_hooks(nodes[1:])

@@ -131,3 +131,38 @@ def test_a_hung_exit_after_the_teardown_ends_at_the_next_sigterm():
         _, err = proc.communicate(timeout=20.0)
     assert proc.returncode == -signal.SIGTERM
     assert "Timeout (" not in err
+
+
+COMPOSED = """
+import sys
+from rclpy.node import Node
+from spanmorph_ros.ros.runner import run_nodes
+
+class Part(Node):
+    def __init__(self, name, faulty):
+        super().__init__(name)
+        self.ticks, self.faulty = 0, faulty
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
+        self.ticks += 1
+        if self.faulty and self.ticks == 5:
+            raise RuntimeError("boom")
+
+    def shutdown(self):
+        print(f"shutdown {self.get_name()} after {self.ticks} ticks", flush=True)
+
+sys.exit(run_nodes([lambda: Part("calm", False), lambda: Part("faulty", True), lambda: Part("last", False)],
+                   sys.argv[:1]))
+"""
+"""Three nodes in one process on one executor (as rig_container runs the rig); the middle one raises."""
+
+
+def test_a_composed_node_that_raises_stops_the_process_naming_it():
+    done = subprocess.run([sys.executable, "-c", COMPOSED], capture_output=True, text=True, timeout=60.0,
+                          stdin=subprocess.DEVNULL)
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "error: node /faulty raised RuntimeError: boom" in done.stderr
+    assert "in tick" in done.stderr  # and its traceback
+    hooks = [line.split()[1] for line in done.stdout.splitlines() if line.startswith("shutdown ")]
+    assert hooks == ["last", "faulty", "calm"]  # every node torn down, the last built first

@@ -263,3 +263,51 @@ def test_the_supervisor_runs_the_executable_ros2_run_would(tmp_path, monkeypatch
     assert executable("valve_driver")[1:] == ["-m", "spanmorph_ros.nodes.valve_driver"]
     monkeypatch.delenv("AMENT_PREFIX_PATH")
     assert executable("valve_driver")[1:] == ["-m", "spanmorph_ros.nodes.valve_driver"]
+
+
+def test_composed_runs_the_same_nodes_in_one_container_and_launch_agrees(tmp_path, gains):
+    from spanmorph_ros.nodes import rig_container
+
+    bag = str(tmp_path / "bag")
+    argv = ["--sim", "--lockstep", "--record", "--bag", bag, "--params", str(gains[0]), "--duration", "5",
+            "--set", "span_command:profile.kind:=sine"]
+    separate = bringup.graph_for(bringup_args(argv))
+    composed = bringup.graph_for(bringup_args([*argv, "--composed"]))
+    assert separate.container is None and composed.container is not None
+    assert "--record" not in composed.container and "--bag" not in " ".join(composed.container)
+    # from its options alone the container builds the rig's nodes as the processes would run them
+    rebuilt = rig_container.graph_from(list(composed.container))
+    assert rebuilt.nodes == tuple(n for n in separate.nodes if n.name != "recorder")
+    assert rebuilt.params_files == separate.params_files
+    assert dict(rebuilt.nodes[0].params)["sim.lockstep_hold"] == "true"  # bringup releases it, as ever
+    sup = Supervisor()
+    try:
+        cli = [sup.command(n, separate.params_files) for n in separate.nodes if n.name != "recorder"]
+        made = rig_container.node_args(rebuilt, tmp_path)
+        assert [c[c.index("--ros-args"):-2] for c in cli] == [m[:-2] for m in made]  # all but the overlay
+        for c, m in zip(cli, made, strict=True):
+            assert yaml.safe_load(Path(c[-1]).read_text()) == yaml.safe_load(Path(m[-1]).read_text())
+    finally:
+        sup.stop_all()
+    launched = launch_nodes({"lockstep": "true", "record": "true", "bag": bag, "params": str(gains[0]),
+                             "set": "span_command:profile.kind:=sine", "composed": "true"})
+    assert [k["executable"] for k in launched] == ["recorder", "rig_container"]
+    assert launched[1]["arguments"] == list(build_graph(parse_launch(
+        {"lockstep": "true", "params": str(gains[0]), "set": "span_command:profile.kind:=sine",
+         "composed": "true"})).container)
+
+
+def test_only_and_skip_split_the_rig_between_hosts():
+    board = ["valve_driver", "potentiometer_publisher"]
+    assert [n.name for n in build_graph({"only": board}).nodes] == board
+    assert [n.name for n in build_graph({"skip": board}).nodes] == [n for n in RIG if n not in board]
+    with pytest.raises(GraphError, match="'valve' is no node of the rig"):
+        build_graph({"only": ["valve"]})
+    with pytest.raises(GraphError, match="give one of them"):
+        build_graph({"only": board, "skip": ["span_command"]})
+    with pytest.raises(GraphError, match="no node of the rig is left"):
+        build_graph({"skip": RIG})
+    with pytest.raises(GraphError, match=r"unknown node span_command \(not started: only/skip\)"):
+        build_graph({"only": board, "set": ["span_command:profile.kind:=sine"]})
+    args = bringup_args(["--only", "valve_driver", "--only", "potentiometer_publisher"])
+    assert [n.name for n in bringup.graph_for(args).nodes] == board
