@@ -4,7 +4,8 @@ then check that a closed loop started from there holds the span.
 Run by ``.ci/colcon.sh`` after ``source install/setup.bash``. Checks, in order:
 
 1. the ament index gives ``install/spanmorph_ros`` as the package prefix, and every node of the graph
-   (and ``spanmorph``) is an executable ``lib/spanmorph_ros/<exe>`` there, as ``ros2 run`` resolves it;
+   (and ``rig_container``, ``spanmorph``) is an executable ``lib/spanmorph_ros/<exe>`` there, as
+   ``ros2 run`` resolves it;
 2. ``share/spanmorph_ros`` holds the default rig config and the launch file, ``share/spanmorph_msgs``
    the interfaces (``ros2 interface show`` reads them there), and the code comes from the install space;
 3. ``lib/spanmorph_ros/spanmorph bringup --sim --lockstep --record`` runs the closed loop (judged
@@ -49,7 +50,7 @@ def check_layout(install: Path) -> Path:
     prefix = Path(get_package_prefix(PACKAGE))
     if prefix != install / PACKAGE:
         fail(f"ament index gives prefix {prefix}, not {install / PACKAGE}")
-    exes = sorted({s.module for s in graph.rig_graph()} | {"recorder", "spanmorph"})
+    exes = sorted({s.module for s in graph.rig_graph()} | {"recorder", "rig_container", "spanmorph"})
     for exe in exes:
         path = prefix / "lib" / PACKAGE / exe
         if not (path.is_file() and os.access(path, os.X_OK)):

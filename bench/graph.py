@@ -1,9 +1,10 @@
 """Graph latency bench: raw sample -> valve command through the sim graph, against the rclpy hop floor.
 
-For each sensor rate (valve_driver ``sample_rate``, set in an overlay params file) the whole sim
-graph (``rig_graph("sim")``, default rig YAML) runs as separate processes, with one listener in
-this process (raw subscriptions, depth 1000; decoded after the run). Over ``--seconds`` of
-steady control it reports:
+For each mode (``--modes``: ``separate``, a process per node as ``spanmorph bringup`` starts them;
+``composed``, every node in one ``rig_container`` process on one executor, as ``bringup --composed``)
+and each sensor rate (valve_driver ``sample_rate``) the whole sim graph (``rig_graph("sim")``, default
+rig YAML) runs, with one listener in this process (raw subscriptions, depth 1000; decoded after the
+run). Over ``--seconds`` of steady control it reports:
 
 * e2e latency: ValveCommand publish stamp (the PID's node clock) minus the stamp of the raw sample
   it answers (valve_driver's node clock). The PID stamps its PidState with the feedback stamp,
@@ -33,7 +34,8 @@ sample publishing, potentiometer_publisher's ``_on_raw``, joint_pid's ``_on_stat
 
 Discovery stays on loopback; ROS_DOMAIN_ID defaults to one of 60-99 from the pid (set your own).
 
-    .venv/bin/python bench/graph.py [--seconds 10] [--rates 100,500] [--floor-seconds 4]
+    .venv/bin/python bench/graph.py [--seconds 10] [--rates 100,500] [--modes separate,composed]
+                                    [--floor-seconds 4]
 """
 
 from __future__ import annotations
@@ -67,7 +69,9 @@ from spanmorph_msgs.msg import PidState, RawSample, ValveCommand
 
 from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
-from spanmorph_ros.graph import Supervisor, rig_graph, write_overlay
+from spanmorph_ros.graph import NodeSpec, Supervisor, rig_graph, write_overlay
+from spanmorph_ros.graph.description import CONTAINER, container_argv
+from spanmorph_ros.graph.supervisor import executable
 from spanmorph_ros.ros.convert import joint_state, ns_stamp, stamp_ns
 from spanmorph_ros.ros.topics import JOINTS_STATE, PID_STATE, RIG_RAW, VALVE_COMMAND
 
@@ -160,6 +164,7 @@ class GraphResult:
 
     rate: int
     window_s: float
+    mode: str = "separate"
     e2e: list[int] = field(default_factory=list)  # command publish stamp - raw stamp
     e2e_rx: list[int] = field(default_factory=list)  # listener receive of the command - raw stamp
     to_state: list[int] = field(default_factory=list)  # /joints/state DDS write - raw stamp (hop 1 + pot)
@@ -202,8 +207,9 @@ def pair_commands(states: list[tuple[int, int, PidState]], commands: list[tuple[
     return out
 
 
-def run_graph(rate: int, seconds: float, config: Path, log_dir: Path) -> GraphResult:
-    """Start the sim graph at sensor rate ``rate`` [Hz], measure ``seconds`` of control, stop it."""
+def run_graph(rate: int, seconds: float, config: Path, log_dir: Path, mode: str = "separate") -> GraphResult:
+    """Start the sim graph (``mode``: separate or composed) at sensor rate ``rate`` [Hz], measure
+    ``seconds`` of control, stop it."""
     sup = Supervisor(log_dir=log_dir)
     node = rclpy.create_node(f"bench_graph_listener_{rate}")
     executor = SingleThreadedExecutor()
@@ -211,8 +217,12 @@ def run_graph(rate: int, seconds: float, config: Path, log_dir: Path) -> GraphRe
     cap = Capture(node)
     pid_topics = [PID_STATE.format(joint=j) for j in ACTIVE_JOINTS]
     try:
-        for spec in rig_graph("sim"):
-            sup.start(spec, config, {"sample_rate": str(rate)} if spec.module == "valve_driver" else None)
+        if mode == "composed":
+            options = container_argv({"config": config, "set": [f"valve_driver:sample_rate:={rate}"]})
+            sup.start(NodeSpec(CONTAINER, CONTAINER), config, argv=[*executable(CONTAINER), *options])
+        else:
+            for spec in rig_graph("sim"):
+                sup.start(spec, config, {"sample_rate": str(rate)} if spec.module == "valve_driver" else None)
         if not spin(executor, UP_TIMEOUT, lambda: all(cap.rx[t] for t in pid_topics) or bool(sup.dead())):
             raise RuntimeError(f"graph at {rate} Hz not controlling after {UP_TIMEOUT:.0f} s "
                                f"(logs in {log_dir})")
@@ -235,7 +245,7 @@ def run_graph(rate: int, seconds: float, config: Path, log_dir: Path) -> GraphRe
         executor.remove_node(node)
         node.destroy_node()
         sup.stop_all(5.0)
-    res = GraphResult(rate, (t1 - t0) * 1e-9)
+    res = GraphResult(rate, (t1 - t0) * 1e-9, mode)
     res.cpu = {n: cpu1[n] - cpu0[n] for n in pids}
     res.listener_cpu = own1 - own0
     res.machine_cpu = busy1 - busy0
@@ -441,7 +451,7 @@ def two_hop_floor(first: list[int], second: list[int]) -> np.ndarray:
 def report(results: list[GraphResult], floors: dict[int, FloorResult],
            costs: dict[int, dict[str, list[int]]], load: tuple[float, float, float]) -> None:
     """Print the figures as a markdown table (one column per rate), then the per-node breakdown."""
-    cols = [f"{r.rate} Hz" for r in results]
+    cols = [f"{r.mode} {r.rate} Hz" for r in results]
     rows: list[tuple[str, list[str]]] = []
     add = lambda name, f: rows.append((name, [f(r) for r in results]))
     mp = lambda v: f"{ms(v, 50):.2f} / {ms(v, 99):.2f}"
@@ -494,14 +504,16 @@ def report(results: list[GraphResult], floors: dict[int, FloorResult],
     print(f"load average before the run: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} ({os.cpu_count()} cores)")
     for r in results:
         per_sample = {n: 1e6 * c / (r.published or 1) for n, c in r.cpu.items()}
-        print(f"{r.rate} Hz, CPU per node [% of one core] (CPU per raw sample [us]): " + ", ".join(
-            f"{n} {100 * c / r.window_s:.0f} ({per_sample[n]:.0f})" for n, c in r.cpu.items()))
+        print(f"{r.mode} {r.rate} Hz, CPU per process [% of one core] (CPU per raw sample [us]): "
+              + ", ".join(f"{n} {100 * c / r.window_s:.0f} ({per_sample[n]:.0f})" for n, c in r.cpu.items()))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="measurement window per rate [s]")
     parser.add_argument("--rates", default="100,500", help="sensor rates, comma separated [Hz]")
+    parser.add_argument("--modes", default="separate,composed", help="graph modes, comma separated: "
+                        "separate (a process per node), composed (one rig_container process)")
     parser.add_argument("--floor-seconds", type=float, default=4.0, help="floor run per message kind [s]")
     parser.add_argument("--config", type=Path, default=None, help="rig params YAML (default: the 6 bar rig)")
     parser.add_argument("--floor-publisher", action="store_true", help=argparse.SUPPRESS)
@@ -519,15 +531,15 @@ def main() -> int:
         with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp_name:
             tmp = Path(tmp_name)
             for rate in rates:
+                for mode in args.modes.split(","):
+                    t = time.monotonic()
+                    results.append(run_graph(rate, args.seconds, config, tmp / f"logs_{mode}_{rate}", mode))
+                    print(f"{mode} graph at {rate} Hz measured ({time.monotonic() - t:.0f} s)", flush=True)
+            for rate, r in {r.rate: r for r in results}.items():
                 t = time.monotonic()
-                results.append(run_graph(rate, args.seconds, config, tmp / f"logs_{rate}"))
-                print(f"graph at {rate} Hz measured ({time.monotonic() - t:.0f} s)", flush=True)
-            for r in results:
-                t = time.monotonic()
-                floors[r.rate] = run_floor(r.rate, args.floor_seconds, r.templates, tmp)
-                print(f"floor at {r.rate} Hz measured ({time.monotonic() - t:.0f} s)", flush=True)
-            for r in results:
-                costs[r.rate] = callback_costs(r.rate, config, r.templates, tmp)
+                floors[rate] = run_floor(rate, args.floor_seconds, r.templates, tmp)
+                print(f"floor at {rate} Hz measured ({time.monotonic() - t:.0f} s)", flush=True)
+                costs[rate] = callback_costs(rate, config, r.templates, tmp)
     finally:
         rclpy.try_shutdown()
     report(results, floors, costs, load)

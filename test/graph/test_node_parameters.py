@@ -14,6 +14,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from spanmorph_ros.core.config import ConfigError
+from spanmorph_ros.graph.description import CONTAINER
 from spanmorph_ros.graph.parameters import BACKEND_PARAMETERS, NODE_PARAMETERS, Param, check_overrides
 from spanmorph_ros.nodes.avian_mapping import AvianMapping
 from spanmorph_ros.nodes.inverse_kinematics import InverseKinematics
@@ -69,8 +70,8 @@ def pty_port() -> Iterator[str]:
 
 
 def test_the_table_has_every_node_module_and_every_backend():
-    modules = {p.stem for p in NODES_DIR.glob("*.py") if p.stem != "__init__"}
-    assert set(NODE_PARAMETERS) == modules
+    modules = {p.stem for p in NODES_DIR.glob("*.py") if p.stem not in ("__init__", CONTAINER)}
+    assert set(NODE_PARAMETERS) == modules  # the container is no node: it runs these
     from spanmorph_ros.backends.base import BACKENDS
 
     assert set(BACKEND_PARAMETERS) == set(BACKENDS)
