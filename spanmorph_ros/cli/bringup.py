@@ -118,7 +118,7 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
     A node of ``gated`` (the valve driver) counts as up once it has also reported its backend on
     /diagnostics: its node joins the graph before the backend reaches the rig (a serial port that
     cannot be opened ends it then). A process that exits meanwhile is printed once and added to
-    ``reported``.
+    ``reported``; if it is the container of every node (composed), nothing is waited for any more.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -135,6 +135,8 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
         while missing and time.monotonic() - t0 < timeout:
             rclpy.spin_once(observer, timeout_sec=0.1)
             report_exits(sup, reported, STARTING_EXIT)
+            if CONTAINER in reported:
+                return []  # the process of every rig node exited (reported): none can come up
             present = {n for n, _ns in observer.get_node_names_and_namespaces()} - (gated - reporting)
             missing = _announce_up(sup, [n for n in missing if n not in reported], present, t0)
     return missing

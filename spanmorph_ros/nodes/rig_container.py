@@ -28,7 +28,6 @@ from pathlib import Path
 
 from rclpy.node import Node
 
-from spanmorph_ros.backends.base import BackendStartError
 from spanmorph_ros.cli import add_option
 from spanmorph_ros.graph.description import (
     CONTAINER,
@@ -39,6 +38,7 @@ from spanmorph_ros.graph.description import (
     build_graph,
 )
 from spanmorph_ros.graph.supervisor import ros_args, write_overlay
+from spanmorph_ros.nodes.valve_driver import exit_code
 from spanmorph_ros.ros.dds import DISCOVERY_ENV
 from spanmorph_ros.ros.runner import run_nodes
 
@@ -92,11 +92,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise SystemExit(2) from None
     os.environ[DISCOVERY_ENV] = graph.discovery_range
     with tempfile.TemporaryDirectory(prefix="spanmorph_params_") as overlays:
-        try:
-            code = run_nodes(node_makers(graph, Path(overlays)), [sys.argv[0], *args[len(ours):]])
-        except BackendStartError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            code = 1
+        makers = node_makers(graph, Path(overlays))
+        code = exit_code(lambda: run_nodes(makers, [sys.argv[0], *args[len(ours):]]))
     raise SystemExit(code)
 
 

@@ -59,6 +59,7 @@ import functools
 import importlib
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -84,7 +85,7 @@ from spanmorph_ros.ros.runner import run
 from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, RIG_PRESSURE, RIG_RAW, VALVE_COMMAND
 
 __all__ = ["END_CLOCK_PERIOD", "HANDSHAKE_PERIOD", "NODE_CLASS", "REFRESH_PERIOD", "SLOW_FRACTION", "U32",
-           "VALVE_STATES", "ClockParams", "DriverParams", "ValveDriver", "main"]
+           "VALVE_STATES", "ClockParams", "DriverParams", "ValveDriver", "exit_code", "main"]
 
 T = TypeVar("T")
 
@@ -505,17 +506,19 @@ NODE_CLASS = ValveDriver
 """The node this module runs (``rig_container`` builds it with its process' ``--ros-args``)."""
 
 
-def main() -> None:
-    """Entry point: ``python -m spanmorph_ros.nodes.valve_driver --ros-args --params-file <rig.yaml>``.
-
-    Exit code 1, with one line, when the backend cannot reach the rig at start (see the module doc).
-    """
+def exit_code(start: Callable[[], int]) -> int:
+    """The exit code of ``start()`` (a runner running the driver); 1, with one line, when the backend
+    cannot reach the rig at start (see the module doc)."""
     try:
-        code = run(lambda: ValveDriver())
+        return start()
     except BackendStartError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        code = 1
-    raise SystemExit(code)
+        return 1
+
+
+def main() -> None:
+    """Entry point: ``python -m spanmorph_ros.nodes.valve_driver --ros-args --params-file <rig.yaml>``."""
+    raise SystemExit(exit_code(lambda: run(lambda: ValveDriver())))
 
 
 if __name__ == "__main__":

@@ -427,10 +427,11 @@ def test_a_port_that_cannot_be_opened_at_start_ends_the_driver_with_exit_1_and_o
     assert len(lines) == 1 and lines[0].startswith(f"error: cannot open {port} at 115200 baud: "), proc.stderr
 
 
-def test_bringup_serial_to_a_missing_port_stops_the_graph_and_exits_1(tmp_path):
+@pytest.mark.parametrize("composed", [False, True], ids=["separate", "composed"])
+def test_bringup_serial_to_a_missing_port_stops_the_graph_and_exits_1(tmp_path, composed):
     port = tmp_path / "nonexistent"
     bringup = Child([sys.executable, "-m", "spanmorph_ros.cli", "bringup", "--serial", str(port),
-                     "--config", str(CONFIG)])
+                     "--config", str(CONFIG), *(["--composed"] if composed else [])])
     try:
         code = bringup.proc.wait(timeout=60.0)
     finally:
@@ -438,8 +439,10 @@ def test_bringup_serial_to_a_missing_port_stops_the_graph_and_exits_1(tmp_path):
     out = "\n".join(bringup.lines)
     assert code == 1, out
     assert f"error: cannot open {port} at 115200 baud: [Errno 2] could not open port" in out
-    assert "exited while starting: valve_driver" in out or "exited: /valve_driver with code 1" in out
+    process = "rig_container" if composed else "valve_driver"
+    assert f"exited while starting: {process}" in out or f"exited: /{process} with code 1" in out
     assert "all nodes up" not in out
+    assert "not up after" not in out  # stopped on the exit, not after bringup's start-up timeout
 
 
 def test_a_host_io_thread_held_up_after_its_read_judges_the_link_by_what_arrived(tmp_path, monkeypatch):
