@@ -1,4 +1,5 @@
-"""The ``main()`` of every node, in the shape of ros2/examples' minimal publisher.
+"""The ``main()`` of every node, in the shape of ros2/examples' minimal publisher; :func:`run_nodes`
+runs several nodes in one process on one executor, as ``rig_container`` runs the composed graph.
 
 SIGINT and SIGTERM only set a flag; the executor is spun in short slices and the loop ends when
 the flag is set. Nothing is ever raised from a signal handler into rclpy's native code, and the
@@ -29,7 +30,7 @@ condition (valve_driver with the serial backend) or asks for the SingleThreadedE
 recorder: raw subscriptions whose callbacks take the message info); Jazzy's EventsExecutor supports
 neither. Its per-callback cost is what bounds the lockstep graph's speed: with the
 SingleThreadedExecutor, which rebuilds its wait set in Python at every wake, the lockstep closed loop
-ran at 1.55x real time on 2 cores, with the EventsExecutor at 2x to 5.6x, as the host allows
+ran at 1.55x real time on 2 cores, with the EventsExecutor at 4.5x to 5.7x on a quiet host
 (``bench/lockstep.py``; README, Lockstep).
 
 ``kill -USR1 PID`` prints the stacks at any time; a fatal signal (SIGSEGV, SIGABRT) prints them before
