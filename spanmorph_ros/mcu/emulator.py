@@ -403,6 +403,7 @@ class Board:
                 break
             if now - t > LATE_LIMIT:  # far behind real time: skip the backlog, keep the plant consistent
                 self._schedule = (now, 0)
+                self._emit("overrun", {"late_ms": round((now - t) * 1000, 3)})
                 if self.powered:
                     self._set_flags(now, self.flags | StatusFlag.SAMPLE_OVERRUN)
                 continue

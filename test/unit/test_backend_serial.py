@@ -23,7 +23,7 @@ from spanmorph_ros.core.dac import Dac, DacParams
 from spanmorph_ros.core.plant.rig import Rig, load_plant_params
 from spanmorph_ros.core.plant.valve import InvalidCommand
 from spanmorph_ros.core.protocol import Heartbeat, Hello, SetValves
-from spanmorph_ros.mcu.emulator import BoardParams, Emulator, FaultParams
+from spanmorph_ros.mcu.emulator import LATE_LIMIT, BoardParams, Emulator, FaultParams
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig_6bar_20_10.yaml"
 PLANT = load_plant_params(CONFIG)
@@ -138,7 +138,13 @@ def test_samples_stream_and_commands_reach_the_board_as_dac_counts(rig):
     driver.until(lambda: len(driver.samples) >= 50)
     samples = driver.samples
     assert [s.seq for s in samples] == list(range(1, len(samples) + 1))
-    assert {b.time_us - a.time_us for a, b in zip(samples, samples[1:], strict=False)} == {10_000}
+    # one period of board time apart, except where the board skipped a backlog it fell behind by more
+    # than LATE_LIMIT (its thread held up: one "overrun" event and SAMPLE_OVERRUN each; 439 ms once,
+    # on a 2-core host beside two busy loops and a type check)
+    gaps = [b.time_us - a.time_us for a, b in zip(samples, samples[1:], strict=False)]
+    skips = [g for g in gaps if g != 10_000]
+    assert len(skips) <= sum(e.kind == "overrun" for e in emu.events)
+    assert all(g >= 10_000 + LATE_LIMIT * 1e6 for g in skips), skips
     assert all(len(s.pot_counts) == 2 and len(s.pressure_counts) == 4 for s in samples)
     health = driver.backend.health()
     assert health.level is Level.OK
