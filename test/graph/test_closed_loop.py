@@ -33,8 +33,10 @@ from spanmorph_msgs.msg import PidState, SpanCommand, ValveCommand, WingTarget
 from std_msgs.msg import Float64
 
 from spanmorph_ros.config_files import default_config
+from spanmorph_ros.core.pid import PidParams
 from spanmorph_ros.graph import Supervisor, build_graph, rig_graph
 from spanmorph_ros.ros import dds
+from spanmorph_ros.ros.convert import stamp_ns
 
 SPAN_TOL = 1.0
 SETTLE = 8.0
@@ -71,10 +73,15 @@ class Listener(Probe):
         for j in self.valves:
             self.subscribe(ValveCommand, f"/valve/{j}/command", lambda m, j=j: self.valves[j].append(
                 (time.monotonic(), m.volts, _seconds(m.header.stamp))), 50)
-        self.subscribe(PidState, "/pid/shoulder/state",
-                       lambda m: self.pid.append((time.monotonic(), m.output, m.error)), 50)
+        self.pid_states: deque[tuple[float, PidState]] = deque(maxlen=4000)  # (receive time, message)
+        self.subscribe(PidState, "/pid/shoulder/state", self._pid, 50)
         self.setpoint = self.publisher(Float64, "/span/setpoint")
         self.params = self.node.create_client(SetParameters, "/joint_pid_shoulder/set_parameters")
+
+    def _pid(self, msg: PidState) -> None:
+        now = time.monotonic()
+        self.pid.append((now, msg.output, msg.error))
+        self.pid_states.append((now, msg))
 
     def _state(self, msg: JointState) -> None:
         self.state_t, self.state_stamp = time.monotonic(), _seconds(msg.header.stamp)
@@ -171,27 +178,46 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
 
 
 def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):
+    """A bumpless kp change, by the PID's own reported terms (/pid/shoulder/state), exactly.
+
+    With kd = 0 and no feed-forward (the rig YAML), v = u_center + P + I and u = clamp(v, 3 V, 7 V).
+    Bumpless means: P = kp e with the old kp up to one sample and the new kp from the next on, and I
+    runs on through the switch by its own law (forward Euler with back-calculation, the defaults of
+    core/pid.py: I_next = I + ki e dt + min(1, dt / t_track) (u - v), dt from the feedback stamps),
+    never rescaled by the kp change. These are identities of the messages, so neither load nor timing
+    jitter can move them (the bound on the output's step this test had failed once on a quiet run).
+    """
     _sup, _children, g = graph
     assert g.params.wait_for_service(timeout_sec=5.0)
     g.spin_for(1.0)
-    steps = [abs(b[1] - a[1]) for a, b in zip(list(g.pid)[-50:], list(g.pid)[-49:], strict=False)]
-    normal = max(steps)
-    old_kp, new_kp = 10.0, 20.0
+    old_kp, new_kp, ki = 10.0, 20.0, 5.0  # joint_pid_shoulder in the rig YAML, then the new kp
+    law = PidParams()  # antiwindup and t_track: the rig YAML keeps the defaults
+    assert law.antiwindup == "back_calculation"
     request = SetParameters.Request(parameters=[Parameter(
         name="pid.kp", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=new_kp))])
     t_set = time.monotonic()
     future = g.params.call_async(request)
     assert g.poll(future.done, 5.0) and future.result().results[0].successful
-    t_done = time.monotonic()
     g.spin_for(0.3)
-    # The switch happens between t_set and t_done (+ one control period): check those steps. A
-    # bumpless change moves the output by at most (new kp - old kp)*|e| (the P term) plus the step's
-    # normal movement, which scales with the gain (measurement noise times kp).
-    window = [p for p in g.pid if t_set - 0.05 <= p[0] <= t_done + 0.05]
-    assert len(window) >= 2
-    pairs = list(zip(window, window[1:], strict=False))
-    jumps = [abs(b[1] - a[1]) - (new_kp - old_kp) * abs(b[2]) for a, b in pairs]
-    allowed = normal * new_kp / old_kp
-    assert max(jumps) <= allowed + 1e-9, f"output jumped by more than dKp*|e| + {allowed:.4f} V"
-    assert max(abs(b[1] - a[1]) for a, b in pairs) <= new_kp * max(
-        abs(p[2]) for p in window) + allowed
+    states = [m for t, m in g.pid_states if t >= t_set - 0.3]
+    gains = []
+    for m in states:
+        assert not m.held and m.d_term == 0.0 and m.feedforward == 0.0, m
+        v = 5.0 + m.p_term + m.i_term
+        assert m.output == pytest.approx(min(max(v, 3.0), 7.0), abs=1e-12)
+        assert m.saturated == (not 3.0 <= v <= 7.0)
+        kp = [k for k in (old_kp, new_kp) if m.p_term == pytest.approx(k * m.error, rel=1e-9, abs=1e-12)]
+        assert kp, f"P = {m.p_term} is neither kp e for kp {old_kp} nor {new_kp} (e = {m.error})"
+        if abs(m.error) > 1e-6:
+            gains.append(kp[0])
+    assert gains[0] == old_kp and gains[-1] == new_kp and gains == sorted(gains)  # one switch, once
+    checked = 0
+    for prev, a, b in zip(states, states[1:], states[2:], strict=False):
+        dt_a, dt_b = ((stamp_ns(y.header.stamp) - stamp_ns(x.header.stamp)) * 1e-9
+                      for x, y in ((prev, a), (a, b)))
+        if 0.005 < dt_a < 0.015 and 0.005 < dt_b < 0.015:  # three consecutive updates: none missed here
+            v = 5.0 + a.p_term + a.i_term
+            i_next = a.i_term + ki * a.error * dt_a + min(1.0, dt_a / law.t_track) * (a.output - v)
+            assert b.i_term == pytest.approx(max(-law.i_max, min(law.i_max, i_next)), rel=1e-9, abs=1e-12)
+            checked += 1
+    assert checked >= 20, checked
