@@ -44,7 +44,9 @@ from spanmorph_ros.ros.runner import run_nodes
 
 __all__ = ["graph_from", "main", "node_args", "node_makers"]
 
+
 def _parser() -> argparse.ArgumentParser:
+    """The container's options: the graph's arguments but :data:`NOT_COMPOSED`."""
     p = argparse.ArgumentParser(prog=CONTAINER, description=__doc__.splitlines()[0])
     for a in arguments():
         if a.name not in NOT_COMPOSED:
