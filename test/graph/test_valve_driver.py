@@ -248,10 +248,14 @@ class TestRealTimeProcess:
         assert "shoulder: centred, no valid command for" in message and "(timeout 0.1 s)" in message
         assert "elbow: centred, no valid command for" in message
         assert values["shoulder.command_v"] == values["elbow.command_v"] == "5.0000"
-        centred = len(probe.raw)
-        probe.spin_until(lambda: len(probe.raw) > centred + 10
-                         and probe.raw[-1].mcu_time_us - probe.raw[centred].mcu_time_us >= 500_000)
-        held = [probe.angle("shoulder", m) for m in probe.raw[centred + 10:]]
+        # the hold is judged from the first sample stamped after that status (the driver's clock, as
+        # the samples' stamps): raw samples still queued to this process when the status came are
+        # from before the centring
+        after = lambda: next((i for i, m in enumerate(probe.raw) if stamp_ns(m.header.stamp) >= s.stamp),
+                             None)
+        probe.spin_until(lambda: after() is not None and len(probe.raw) > after() + 10
+                         and probe.raw[-1].mcu_time_us - probe.raw[after()].mcu_time_us >= 500_000)
+        held = [probe.angle("shoulder", m) for m in probe.raw[after() + 10:]]
         assert max(held) - min(held) < 0.02  # the centred valve holds the joint (both ports closed)
         probe.feed_until(lambda: probe.level(STATUS_VALVES) == OK, feed={"shoulder": 5.5, "elbow": 5.0})
 
