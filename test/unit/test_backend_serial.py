@@ -156,7 +156,8 @@ def test_samples_stream_and_commands_reach_the_board_as_dac_counts(rig):
     driver.until(lambda: emu.state().counts == (DAC.code(6.0), DAC.code(4.0)) == (191, 64))
     driver.backend.centre("elbow")  # the node does this on a stale command
     driver.until(lambda: emu.state().counts == (191, 128))
-    driver.until(lambda: driver.samples[-1].applied_v == (DAC.volts(191), DAC.volts(128)))
+    driver.until(lambda: bool(driver.samples)  # none may have come yet on a loaded machine
+                 and driver.samples[-1].applied_v == (DAC.volts(191), DAC.volts(128)))
     values = driver.backend.health().values
     assert (values["sessions"], values["faults"], values["crc_errors"], values["centre_sent"]) == (1, 0, 0, 0)
     assert float(values["latency_p99_ms"]) >= float(values["latency_p50_ms"]) > 0.0
@@ -171,7 +172,8 @@ def test_the_board_gets_exactly_the_commands_code_and_a_mismatch_is_refused(rig)
     driver.until(lambda: emu.state().counts == (150, 128))
     with pytest.raises(InvalidCommand, match="dac_counts 160 is .* not 5.0000 V"):
         driver.backend.command("elbow", 5.0, 160)
-    driver.until(lambda: driver.samples[-1].applied_v == (DAC.volts(150), DAC.volts(128)))
+    driver.until(lambda: bool(driver.samples)  # none may have come yet on a loaded machine
+                 and driver.samples[-1].applied_v == (DAC.volts(150), DAC.volts(128)))
     assert emu.state().counts == (150, 128) and driver.backend.held_codes == (150, 128)
 
 
