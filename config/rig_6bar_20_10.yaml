@@ -9,14 +9,14 @@
       shoulder:
         pam_type: dmsp20
         radius: 0.0535               # stroke 0.28 of L0 over 90 deg
-        eps_n: 0.14
+        mounted_lengths: [0.258, 0.258]   # the sizing rule (docs/plant.md)
         valve:
           exhaust_cda: 4.0e-7                    # calibrated vent-side restriction (docs/plant.md)
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}     # calibrated series restriction (docs/plant.md)
       elbow:
         pam_type: dmsp10
         radius: 0.0438               # stroke 0.28 of L0 over 110 deg
-        eps_n: 0.14
+        mounted_lengths: [0.258, 0.258]   # the sizing rule (docs/plant.md)
         valve:
           exhaust_cda: 4.0e-7
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}

@@ -24,11 +24,13 @@ import numpy as np
 
 from spanmorph_ros.core.plant.rig import PlantParams, Rig
 
-__all__ = ["BAR", "Progress", "SineRun", "SineSpec", "deflection_pct", "plot_runs", "run_many", "run_sine",
-           "write_csv"]
+__all__ = ["BAR", "PRESSURE_PLOT_BAR", "Progress", "SineRun", "SineSpec", "deflection_pct", "plot_runs",
+           "pressure_run", "repeating_swing", "run_many", "run_sine", "write_csv"]
 
 BAR = 1.0e5
 """Pascal per bar."""
+PRESSURE_PLOT_BAR = 5.0
+"""Supply [bar] whose muscle pressures are plotted (paper Fig 7 shows the 5 bar run), or the nearest."""
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,24 @@ class Progress:
         sys.stderr.flush()
 
 
+def repeating_swing(run: SineRun) -> float | None:
+    """Peak-to-peak joint angle [rad] over the run's last whole input period, once the joint repeats.
+
+    The first period includes the stroke from the joint's starting limit, so it is not counted;
+    None if the run is shorter than two periods.
+    """
+    period = 2.0 * math.pi / run.omega
+    if run.t[-1] < 2.0 * period - 1e-9:
+        return None
+    last = run.t > run.t[-1] - period
+    return float(np.ptp(run.theta[last]))
+
+
+def pressure_run(runs: Sequence[SineRun]) -> SineRun:
+    """The run whose muscle pressures are plotted: supply :data:`PRESSURE_PLOT_BAR`, or the nearest."""
+    return min(runs, key=lambda run: abs(run.supply - PRESSURE_PLOT_BAR * BAR))
+
+
 def deflection_pct(runs: Sequence[SineRun]) -> list[np.ndarray]:
     """Joint deflection from the lower stop as % of the largest deflection measured over ``runs``."""
     lo = min(float(r.theta.min()) for r in runs)
@@ -147,8 +167,9 @@ def write_csv(runs: Sequence[SineRun], path: Path) -> None:
                 w.writerow([r.joint, f"{r.supply / BAR:g}", *(f"{v:.6g}" for v in row)])
 
 
-def plot_runs(runs: Sequence[SineRun], out: Path, pressure_run: int | None = None) -> list[Path]:
-    """Figs 5-7: deflection % vs time, deflection % vs voltage, muscle pressures vs time."""
+def plot_runs(runs: Sequence[SineRun], out: Path) -> list[Path]:
+    """Figs 5-7: deflection % vs time, deflection % vs voltage, muscle pressures vs time
+    (:func:`pressure_run`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -172,7 +193,7 @@ def plot_runs(runs: Sequence[SineRun], out: Path, pressure_run: int | None = Non
            title="angle against valve voltage (hysteresis, dead range)")
     ax.legend(fontsize=8)
     paths.append(_save(fig, out / "angle_voltage.png"))
-    r = runs[pressure_run if pressure_run is not None else len(runs) - 1]
+    r = pressure_run(runs)
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(r.t, r.p_a / BAR, label="PAM A")
     ax.plot(r.t, r.p_b / BAR, label="PAM B")

@@ -2,7 +2,9 @@
 
 ``single-joint`` reproduces Figs 5-7 (u = 5 + 5 sin(0.1 t) V at 1..6 bar); ``sine-voltage`` is the
 general form (any offset, amplitude, frequency, supply). Each writes ``runs.csv`` and PNG figures
-to ``--out``.
+to ``--out`` (the pressure plot shows the 5 bar run, paper Fig 7, or the nearest supply) and prints
+per supply the repeating swing (the last input period: the first includes the stroke from the
+starting limit). Only the chosen joint is simulated, so its muscles alone limit the supply.
 """
 
 from __future__ import annotations
@@ -10,7 +12,17 @@ from __future__ import annotations
 import argparse
 import math
 
-from spanmorph_ros.analysis.experiments import BAR, Progress, SineSpec, plot_runs, run_many, write_csv
+import numpy as np
+
+from spanmorph_ros.analysis.experiments import (
+    BAR,
+    Progress,
+    SineSpec,
+    plot_runs,
+    repeating_swing,
+    run_many,
+    write_csv,
+)
 from spanmorph_ros.cli import UsageError, number, params_file, pathname
 from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.config import ConfigError
@@ -108,7 +120,10 @@ def run(args: argparse.Namespace) -> int:
     for written in [args.out / "runs.csv", *plot_runs(runs, args.out)]:
         print(written)
     for r in runs:
-        swing = math.degrees(float(r.theta.max() - r.theta.min()))
-        print(f"{r.supply / BAR:g} bar: joint swing {swing:.1f} deg, peak pressures "
+        swing = repeating_swing(r)
+        first = math.degrees(float(np.ptp(r.theta)))
+        told = (f"repeating swing {math.degrees(swing):.1f} deg" if swing is not None else
+                f"first stroke {first:.1f} deg (no repeating swing under 2 cycles)")
+        print(f"{r.supply / BAR:g} bar: joint {told}, peak pressures "
               f"A {r.p_a.max() / BAR:.2f} bar, B {r.p_b.max() / BAR:.2f} bar")
     return 0

@@ -1,6 +1,7 @@
 """`spanmorph experiment`: CSV and figures written, numbers sane, bad input refused in one line."""
 
 import csv
+from types import SimpleNamespace
 
 import pytest
 
@@ -23,7 +24,29 @@ def test_sine_voltage_writes_csv_and_figures(tmp_path, capsys):
     assert swing["4"] > swing["2"] > 1.0  # deflection grows with supply pressure
     assert max(float(r["p_A_bar"]) for r in by_supply["2"]) <= 2.0 * 1.001
     assert max(float(r["deflection_pct"]) for r in rows) == pytest.approx(100.0)
-    assert "4 bar: joint swing" in capsys.readouterr().out
+    assert "4 bar: joint first stroke" in capsys.readouterr().out  # one cycle: no repeating swing yet
+
+
+def test_the_elbow_bench_runs_at_its_own_limit_and_reports_the_repeating_swing(tmp_path, capsys):
+    # Only the elbow's DMSP-10 pair (8 bar) is fed; the shoulder's 6 bar limit does not apply.
+    out = tmp_path / "exp"
+    code = main(["experiment", "sine-voltage", "--joint", "elbow", "--pressures", "8", "--omega", "2",
+                 "--cycles", "3", "--workers", "1", "--out", str(out)])
+    assert code == 0
+    rows = [r for r in csv.DictReader((out / "runs.csv").open())]
+    theta = [float(r["theta_deg"]) for r in rows]
+    last = theta[-round(2 * 3.141592653589793 / 2 / 0.01):]  # the last input period
+    printed = capsys.readouterr().out
+    assert f"8 bar: joint repeating swing {max(last) - min(last):.1f} deg" in printed
+    assert max(float(r["p_A_bar"]) for r in rows) > 6.0
+
+
+def test_the_pressure_plot_shows_the_5_bar_run():
+    from spanmorph_ros.analysis.experiments import pressure_run
+
+    runs = [SimpleNamespace(supply=bar * 1e5) for bar in (1, 2, 3, 4, 5, 6)]
+    assert pressure_run(runs).supply == 5e5
+    assert pressure_run(runs[:3]).supply == 3e5 and pressure_run(runs[5:]).supply == 6e5
 
 
 @pytest.mark.parametrize(("args", "message"), [

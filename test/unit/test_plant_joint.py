@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from spanmorph_ros.core.config import ConfigError
-from spanmorph_ros.core.plant.joint import JointModel
+from spanmorph_ros.core.plant.joint import JointModel, sizing_rule
 from spanmorph_ros.core.plant.rig import PlantParams, Rig
 
 BENCH = ("shoulder",)
@@ -119,9 +119,12 @@ def test_closed_valve_brings_the_joint_to_rest():
 @pytest.mark.parametrize("limit", ["min", "max"])
 def test_initial_state_follows_the_paper(limit):
     # "the negative angled PAM is retracted resulting in the joint being initially at its limit"
+    # At rest there: with the sizing rule's geometry the filled muscle reaches its 6 bar free
+    # contraction (26.9 %) 0.02 deg before the stop (28 %), where it stops pulling.
     state = bench(6, initial_limit=limit).state.joint("shoulder")
     at_min = limit == "min"
-    assert math.degrees(state.theta) == pytest.approx(0.0 if at_min else 90.0, abs=1e-9)
+    assert math.degrees(state.theta) == pytest.approx(0.0 if at_min else 90.0, abs=0.03)
+    assert math.degrees(state.theta) != pytest.approx(0.0 if at_min else 90.0, abs=0.01)
     assert (state.p_b, state.p_a) == pytest.approx((6e5, 0.0) if at_min else (0.0, 6e5))
     assert state.qdot == 0.0
 
@@ -131,7 +134,7 @@ def test_bell_crank_changes_the_lever_arm():
     joint = dataclasses.replace(params.shoulder, bell_crank=True, radius=0.06)
     model = JointModel("shoulder", joint, params.pam.dmsp20, params.gas, params.supply_pressure)
     la, lb = model.lengths(0.5)
-    assert (model.L_n - la, lb - model.L_n) == pytest.approx((0.06 * math.sin(0.5),) * 2)
+    assert (model.L_mount[0] - la, lb - model.L_mount[1]) == pytest.approx((0.06 * math.sin(0.5),) * 2)
     traj = Rig(dataclasses.replace(params, shoulder=joint), joints=BENCH).run(lambda t: (7.0,), 0.02, 5.0)
     assert math.degrees(traj.theta[-1, 0]) > 45.0
 
@@ -139,4 +142,77 @@ def test_bell_crank_changes_the_lever_arm():
 def test_a_radius_that_overstrains_the_muscles_is_rejected():
     params = PlantParams()
     with pytest.raises(ConfigError, match=r"shoulder\.radius: shoulder: muscle contraction"):
-        dataclasses.replace(params, shoulder=dataclasses.replace(params.shoulder, radius=0.1)).validate()
+        # muscle A mounted 40 mm shorter: contracted 41 % at the upper stop, beyond its 36.6 % maximum
+        dataclasses.replace(params, shoulder=dataclasses.replace(params.shoulder,
+                                                                 mounted_lengths=(0.218, 0.258))).validate()
+
+
+def model_of(**shoulder: object) -> JointModel:
+    params = PlantParams()
+    joint = dataclasses.replace(params.shoulder, **shoulder)
+    return JointModel("shoulder", joint, params.pam.dmsp20, params.gas, params.supply_pressure)
+
+
+def test_the_sizing_rule_gives_the_designed_geometry():
+    # the rule the defaults come from: stroke 0.28 of L0 = 300 mm over 90 deg (shoulder) and 110 deg
+    assert sizing_rule(0.3, math.radians(90.0)) == pytest.approx((0.0535, 0.258), abs=5e-5)
+    assert sizing_rule(0.3, math.radians(110.0))[0] == pytest.approx(0.0438, abs=5e-5)
+    params = PlantParams()
+    assert (params.shoulder.radius, params.shoulder.mounted_lengths) == (0.0535, (0.258, 0.258))
+
+
+def test_a_taut_pair_meets_its_braid_lock_before_the_end_stops():
+    # Mounted at L0, a 53.5 mm crank would stretch the antagonist 14 % at the stops: the braid locks at
+    # stretch_limit (5 %) first, 15 mm of travel each way, 16.1 deg
+    model = model_of(mounted_lengths=(0.3, 0.3))
+    lock = math.degrees(0.3 * 0.05 / 0.0535)
+    assert (math.degrees(model.q_lo), math.degrees(model.q_hi)) == pytest.approx((-lock, lock))
+    assert model.lengths(model.q_lo)[0] == pytest.approx(0.315)
+    assert model.lengths(model.q_hi)[1] == pytest.approx(0.315)
+    loose = model_of()
+    assert (loose.q_lo, loose.q_hi) == (-math.pi / 4, math.pi / 4)  # the sizing rule: the stops
+    with pytest.raises(ConfigError, match="stretched beyond its stretch_limit"):
+        model_of(mounted_lengths=(0.316, 0.3))
+
+
+def test_the_mounting_angle_moves_where_the_muscles_have_their_mounted_lengths():
+    model = model_of(mounted_lengths=(0.3, 0.3), neutral_offset=0.2)
+    assert model.lengths(0.2) == pytest.approx((0.3, 0.3))
+    assert model.static_torque(0.2, 0.0, 0.0) == pytest.approx(0.0, abs=1e-9)  # vented, balanced there
+    assert model.static_torque(0.25, 0.0, 0.0) < 0.0 < model.static_torque(0.15, 0.0, 0.0)  # and stable
+    lock = 0.3 * 0.05 / 0.0535
+    assert (model.q_lo, model.q_hi) == pytest.approx((0.2 - lock, 0.2 + lock))
+
+
+def test_a_pretensioned_joint_starts_at_rest_short_of_its_limit():
+    # paper: "the negative angled PAM is retracted resulting in the joint being initially at its limit";
+    # with a taut pair the filled muscle B is balanced by the stretched A before the lock
+    model = model_of(mounted_lengths=(0.305, 0.305))
+    q, qd, p_a, p_b, _ = model.initial_state()
+    p_atm = model.gas.p_atm
+    assert (qd, p_a - p_atm, p_b - p_atm) == (0.0, 0.0, pytest.approx(6e5))
+    assert model.q_lo < q < 0.0
+    assert model.static_torque(q, 0.0, 6e5) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_spring_load_pulls_toward_its_neutral_angle():
+    free, loaded = model_of(), model_of(load_stiffness=2.0, load_neutral=math.radians(30.0))
+    q = math.radians(10.0)  # theta = 55 deg: 25 deg beyond the spring's neutral
+    state = (q, 0.0, 3e5, 3e5, 5.0, 5.0)
+    extra = (loaded.rhs(*state)[1] - free.rhs(*state)[1]) * loaded.params.inertia  # torque [N m]
+    assert extra == pytest.approx(-2.0 * math.radians(25.0))
+    assert loaded.rhs(*state)[5] == pytest.approx(-2.0 / loaded.params.inertia)  # in the W-method's Jacobian
+
+
+@pytest.mark.parametrize(("residual", "settled"), [(0.0, (0.46e5, 0.50e5)), (0.6e5, (0.6e5, 1.0e5))])
+def test_a_vented_muscle_keeps_the_residual_pressure(residual, settled):
+    # At 7 V muscle B vents. Without a residual pressure it settles where the valve's closed-path
+    # leak from the supply balances the restricted exhaust (0.48 bar); with one it never vents below it.
+    params = PlantParams()
+    valve = dataclasses.replace(params.shoulder.valve, residual_pressure=residual)
+    rig = Rig(dataclasses.replace(params, shoulder=dataclasses.replace(params.shoulder, valve=valve)),
+              joints=BENCH)
+    p_b = rig.run(lambda t: (7.0,), 0.02, 30.0).pressure[:, 1]
+    assert settled[0] <= p_b[-1] <= settled[1]
+    assert np.ptp(p_b[-250:]) < 100.0  # settled: under 1 mbar over the last 5 s
+    assert p_b.min() >= settled[0] - 100.0

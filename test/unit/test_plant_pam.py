@@ -88,3 +88,12 @@ def test_a_muscle_only_pulls(L, Ldot, p):
 def test_bladder_wall_must_fit_inside_the_braid():
     with pytest.raises(ConfigError, match="t_b0"):
         build(PamParams, {"t_b0": 0.011})
+
+
+def test_stretch_stiffness_pulls_only_beyond_the_rest_length():
+    stiff = Muscle(PamParams(stretch_stiffness=1.0e4))
+    for strain, extra in ((0.02, 200.0), (0.01, 100.0), (0.0, 0.0), (-0.05, 0.0)):
+        L = 0.3 * (1.0 + strain)
+        assert stiff.static_force(L, 0.0) - DMSP20.static_force(L, 0.0) == pytest.approx(extra, abs=1e-9)
+    # it adds to the pressure force of a stretched muscle too, not only of a vented one
+    assert stiff.static_force(0.306, 3e5) - DMSP20.static_force(0.306, 3e5) == pytest.approx(200.0, abs=1e-9)

@@ -18,6 +18,8 @@ from spanmorph_ros.core.plant.rig import (
     PlantParams,
     PressureLimitError,
     Rig,
+    RippleParams,
+    SupplyRipple,
     load_plant_params,
 )
 from spanmorph_ros.core.plant.valve import InvalidCommand
@@ -251,3 +253,36 @@ def test_step_codes_applies_the_code_as_it_is_and_step_quantises_once():
         assert a == b
     raw = by_code.step_codes(256, 101, dt=0.01)
     assert raw.rejected == ("shoulder",) and raw.applied_v == (dac.volts(150), dac.volts(101))
+
+
+def test_the_supply_ripple_is_an_ornstein_uhlenbeck_process_of_its_parameters():
+    ripple = SupplyRipple(RippleParams(std=1.0e4, tau=0.5), seed=3)
+    x = np.array([ripple.advance(0.05) for _ in range(40000)])  # 2000 s, 2000 correlation times
+    assert x.std() == pytest.approx(1.0e4, rel=0.05)
+    lag = round(0.5 / 0.05)  # one correlation time: autocorrelation 1/e
+    assert np.corrcoef(x[:-lag], x[lag:])[0, 1] == pytest.approx(math.exp(-1.0), abs=0.05)
+    again = SupplyRipple(RippleParams(std=1.0e4, tau=0.5), seed=3)
+    assert [again.advance(0.05) for _ in range(100)] == x[:100].tolist()
+
+
+def test_a_rippling_supply_reaches_the_fed_muscle_reproducibly_and_within_its_limit():
+    params = dataclasses.replace(PlantParams(), supply_ripple=RippleParams(std=0.2e5, tau=1.0))
+    runs = []
+    for seed in (1, 1, 2):
+        rig = quiet_rig(params, seed=seed)
+        supply, fed = [], []
+        for _ in range(1000):  # 10 s at 7 V: shoulder A is fed from the supply
+            rig.step(7.0, 5.0, dt=0.01)
+            supply.append(rig.supply)
+            fed.append(rig.state.joint("shoulder").p_a)
+        runs.append((np.array(supply), np.array(fed)))
+    (s1, f1), (s1b, f1b), (s2, f2) = runs
+    assert np.array_equal(s1, s1b) and np.array_equal(f1, f1b)  # the seed fixes it
+    assert not np.array_equal(s1, s2)
+    assert s1.max() <= 6.0e5 and np.ptp(s1) > 0.2e5  # capped at the DMSP-20 limit, and it varies
+    late = slice(500, None)  # filled: the muscle follows the supply, behind it by its fill lag
+    assert np.ptp(f1[late]) > 0.1e5 and np.corrcoef(f1[late], s1[late])[0, 1] > 0.8
+    assert f1.max() <= 6.0e5
+    steady = quiet_rig(seed=1)
+    steady.step(7.0, 5.0, dt=0.01)
+    assert steady.supply == 6.0e5

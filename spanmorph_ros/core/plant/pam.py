@@ -15,8 +15,12 @@ Force, with contraction eps = (L0 - L) / L0 and gauge pressure P_g:
   wall thickness t_b from rubber incompressibility (lambda1 lambda2 lambda3 = 1 exactly);
 * sleeve (eq 12, with the missing factor L): F_S = V_s P_g^2 B^2 L / (4 pi^2 N^4 n^2 E_s A_s^2),
   off by default;
+* stretch: F_X = k_x (L - L0) / L0 for L > L0, the braid and sleeve elasticity of a muscle pulled
+  beyond its rest length that the bladder term does not carry (a calibrated stiffness k_x [N per
+  unit strain], 0 by default); a muscle is never stretched beyond ``stretch_limit`` (the joint
+  meets a braid-lock stop there, :mod:`spanmorph_ros.core.plant.joint`);
 * smooth Coulomb friction (eq 11): F_C = k_f (F_G - F_B - F_S) tanh(Ldot / v_eps);
-* total (eq 8): F = max(0, F_G + F_C - F_B - F_S) = max(0, F_G - F_B - F_S) (1 + k_f tanh(...)).
+* total (eq 8): F = max(0, F_G + F_X + F_C - F_B - F_S) = max(0, F_G + F_X - F_B - F_S) (1 + k_f tanh(...)).
   A muscle can only pull.
 """
 
@@ -67,6 +71,10 @@ class PamParams:
     fibre_area: float = param(8.0e-8, "cross-section of one fibre A_s [A]", unit="m^2", lo=1e-12, hi=1e-4)
     fibre_modulus: float = param(7.0e10, "Young's modulus of the fibres E_s [A]", unit="Pa",
                                  lo=1e6, hi=1e12)
+    stretch_stiffness: float = param(0.0, "braid and sleeve stiffness k_x of a muscle stretched beyond "
+                                     "L0, force per unit strain (calibrated) [A]", unit="N", lo=0.0, hi=1e7)
+    stretch_limit: float = param(0.05, "largest stretch beyond L0, as a strain: the braid locks there "
+                                 "(the joint's braid-lock stop) [A]", lo=0.0, hi=0.07)
 
     def validate(self) -> None:
         """Check that the bladder wall fits inside the braid."""
@@ -179,6 +187,7 @@ class Muscle:
                                             * p.fibre_modulus * p.fibre_area**2) if p.sleeve else 0.0)
         k_f = p.k_f
         inv_v_eps = 1.0 / p.v_eps
+        k_stretch = p.stretch_stiffness * inv_l0
 
         def evaluate(L: float, Ldot: float, p_g: float) -> tuple[float, float, float, float]:
             L2 = L * L
@@ -188,6 +197,8 @@ class Muscle:
                 base -= bladder_force(L)
             if k_sleeve:
                 base -= k_sleeve * p_g * p_g * L
+            if k_stretch and L > L0:
+                base += k_stretch * (L - L0)
             volume = L * (b2 - L2) * k_vol - v_wall
             dvdl = (b2 - 3.0 * L2) * k_vol
             if base <= 0.0:

@@ -21,6 +21,7 @@ the Table 1 angles theta [rad]; pressures in the public API are gauge [Pa].
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -45,8 +46,8 @@ from spanmorph_ros.core.plant.sensors import SensorParams, SimulatedSensors
 from spanmorph_ros.core.plant.valve import InvalidCommand, check_command
 
 __all__ = ["IntegrationError", "InvalidCommand", "JointTruth", "PlantError", "PlantModelParams",
-           "PlantParams", "PressureLimitError", "BoardSample", "Rig", "RigState", "Trajectory",
-           "load_plant_params"]
+           "PlantParams", "PressureLimitError", "BoardSample", "RippleParams", "Rig", "RigState",
+           "SupplyRipple", "Trajectory", "load_plant_params"]
 
 
 class PressureLimitError(PlantError):
@@ -66,6 +67,38 @@ class PressureLimitError(PlantError):
 
 
 @dataclass(frozen=True)
+class RippleParams:
+    """Slow variation of the supply pressure (YAML section ``plant.supply_ripple``).
+
+    A seeded Ornstein-Uhlenbeck process of standard deviation ``std`` and correlation time ``tau``
+    added to the supply, drawn once per held command and capped at the muscles' limit: the
+    regulator's droop and recovery under the rig's varying flow, which makes the muscle pressures
+    differ from cycle to cycle (paper Fig 7) [A].
+    """
+
+    std: float = param(0.0, "standard deviation of the supply pressure variation (0: a steady supply) [A]",
+                       unit="Pa", lo=0.0, hi=1.0e5)
+    tau: float = param(5.0, "correlation time of the variation [A]", unit="s", lo=0.01, hi=1e4)
+
+
+class SupplyRipple:
+    """The seeded supply variation of :class:`RippleParams`: an exact Ornstein-Uhlenbeck update per step."""
+
+    def __init__(self, params: RippleParams, seed: int) -> None:
+        self.params = params
+        self._rng = random.Random(f"supply ripple {seed}")
+        self.value = 0.0
+        """The current variation [Pa]."""
+
+    def advance(self, dt: float) -> float:
+        """Move the variation on by ``dt`` [s]; returns it [Pa]."""
+        decay = math.exp(-dt / self.params.tau)
+        self.value = (self.value * decay
+                      + self.params.std * math.sqrt(1.0 - decay * decay) * self._rng.gauss(0.0, 1.0))
+        return self.value
+
+
+@dataclass(frozen=True)
 class PlantModelParams:
     """The physics of the simulated rig (YAML section ``plant`` under ``/**: ros__parameters``).
 
@@ -76,6 +109,7 @@ class PlantModelParams:
                                    "p_max", unit="Pa", lo=0.0, hi=2.0e6)
     pressure_margin: float = param(0.01, "fraction above p_max a transient may reach before the plant "
                                    "reports PressureLimitError", lo=0.0, hi=0.5)
+    supply_ripple: RippleParams = section(RippleParams, "variation of the supply pressure")
     gas: GasParams = section(GasParams, "air and pressure dynamics")
     pam: PamTypes = section(PamTypes, "muscle types")
     shoulder: JointParams = section(JointParams, "shoulder joint (theta0)")
@@ -84,20 +118,31 @@ class PlantModelParams:
     solver: SolverParams = section(SolverParams, "integrator")
 
     def validate(self) -> None:
-        """Check the supply against the muscles' limits and build each joint once (its travel)."""
+        """Build each joint once (its travel). The supply is checked against the muscles that are fed
+        from it (:meth:`check_supply`): the single-joint bench feeds one pair only."""
         for name in ACTIVE_JOINTS:
             joint = getattr(self, name)
             pam = self.pam.get(joint.pam_type)
-            if self.supply_pressure > pam.p_max:
-                raise ConfigError("supply_pressure", f"{self.supply_pressure:g} Pa "
-                                  f"({self.supply_pressure / 1e5:g} bar) exceeds the {joint.pam_type} limit "
-                                  f"used by the {name}: allowed [0, {pam.p_max:g}] Pa")
             try:
                 model = JointModel(name, joint, pam, self.gas, self.supply_pressure)
             except ConfigError as exc:
                 raise ConfigError(f"{name}.{exc.key}", exc.problem) from None
             if self.solver.method == "rosenbrock2":
                 self._check_explicit_rates(name, model)
+
+    def check_supply(self, joints: Sequence[str] = ACTIVE_JOINTS) -> None:
+        """Check the supply against the maximum working pressure of the muscles of ``joints``.
+
+        Raises:
+            ConfigError: key ``supply_pressure``, naming the joint and the allowed range.
+        """
+        for name in joints:
+            pam_type = getattr(self, name).pam_type
+            limit = self.pam.get(pam_type).p_max
+            if self.supply_pressure > limit:
+                raise ConfigError("supply_pressure", f"{self.supply_pressure:g} Pa "
+                                  f"({self.supply_pressure / 1e5:g} bar) exceeds the {pam_type} limit "
+                                  f"used by the {name}: allowed [0, {limit:g}] Pa")
 
     def _check_explicit_rates(self, name: str, model: JointModel) -> None:
         valve, line = model.params.valve, model.params.line
@@ -137,6 +182,10 @@ def load_plant_params(path: str | Path) -> PlantParams:
     """
     tree = read_ros_params(path)
     model = build(PlantModelParams, tree.get("plant", {}), prefix="plant.", source=path)
+    try:
+        model.check_supply()
+    except ConfigError as exc:
+        raise ConfigError(f"plant.{exc.key}", exc.problem, path) from None
     return PlantParams.of(model, load_dac_params(path))
 
 
@@ -234,6 +283,10 @@ class Rig:
             raise ValueError(f"joints must be distinct names from {ACTIVE_JOINTS}, got {tuple(joints)!r}")
         # Rebuilding validates every field and section, also of params made in code with replace().
         params = build(PlantParams, unflatten(to_flat(params)), prefix="plant.")
+        try:
+            params.check_supply(joints)
+        except ConfigError as exc:
+            raise ConfigError(f"plant.{exc.key}", exc.problem) from None
         self.params = params
         self.seed = seed
         self.joint_names = tuple(joints)
@@ -250,6 +303,7 @@ class Rig:
         self.dac = Dac(params.dac)
         """The DAC of every valve (``params.dac``)."""
         self._sensors = SimulatedSensors(params.sensors, self.joint_names, seed)
+        self._supply_cap = min(m.pam.p_max for m in self._models)
         self.reset()
 
     @classmethod
@@ -267,6 +321,8 @@ class Rig:
         if seed is not None:
             self.seed = seed
         self._sensors.reseed(self.seed)
+        self._ripple = SupplyRipple(self.params.supply_ripple, self.seed)
+        self._set_supply(self.params.supply_pressure)
         self.t = 0.0
         self._y = [m.initial_state() for m in self._models]
         self._command = [m.params.valve.u_initial for m in self._models]
@@ -412,7 +468,20 @@ class Rig:
         self._command[i] = volts
         self._u_dac[i] = volts
 
+    @property
+    def supply(self) -> float:
+        """The supply pressure the valves feed from now [Pa gauge] (the nominal one plus the ripple)."""
+        return self._supply
+
+    def _set_supply(self, supply_gauge: float) -> None:
+        self._supply = supply_gauge
+        for m in self._models:
+            m.set_supply(supply_gauge)
+
     def _advance(self, dt: float) -> None:
+        if self.params.supply_ripple.std:
+            variation = self._ripple.advance(dt)
+            self._set_supply(min(max(0.0, self.params.supply_pressure + variation), self._supply_cap))
         advance = self._stepper.advance
         self._y = [advance(m.rhs, y, u, dt, inv_tau) for m, y, u, inv_tau
                    in zip(self._models, self._y, self._u_dac, self._inv_tau, strict=True)]

@@ -75,6 +75,10 @@ class ValveParams:
                         lo=0.0, hi=0.2)
     exhaust_cda: float = param(4.0e-7, "series restriction Cd*A of the exhaust ports (silencers); 0 = "
                                "unrestricted [A]", unit="m^2", lo=0.0, hi=1e-4)
+    residual_pressure: float = param(0.0, "gauge pressure a vented muscle keeps: its exhaust path opens "
+                                     "only above it (the cracking pressure of the exhaust silencer path; "
+                                     "0 = none, and then reverse flow from the exhaust is allowed) [A]",
+                                     unit="Pa", lo=0.0, hi=3.0e5)
     tau: float = param(0.003, "spool first-order time constant tau_v [A]", unit="s", lo=1e-4, hi=1.0)
     u_centre: float = param(5.0, "the simulated spool's physical null: the voltage at which this valve's "
                             "spool is centred (both ports closed), a model parameter of the real valve, "
