@@ -10,7 +10,8 @@ The procedure whose figures the README quotes ("Tracking on the simulated rig"; 
    bands, 3 cycles and 5 s windows), about 2.5 times as long;
 2. ``spanmorph tune --model DIR/results.json --joint J --band 1-3 --method skogestad
    --closed-loop-tau 0.3 -o gains.yaml``, once per joint;
-3. the ``make demo`` bring-up (span 50 +/- 20 % at 0.5 rad/s) in lockstep, ``spanmorph bringup --sim
+3. the ``make demo`` bring-up with the span sine inside what the calibrated twin can hold (50 +/- 8 %
+   at 0.5 rad/s, :data:`AMPLITUDE`; docs/plant.md) in lockstep, ``spanmorph bringup --sim
    --lockstep --record``, :data:`DURATION` s of sim time, with the rig config's hand-tuned gains
    and again with ``--params gains.yaml``;
 4. per joint the RMS error of measured vs target angle (``spanmorph plot``'s fig15.tracking) from
@@ -48,6 +49,8 @@ SWEEPS = {"short": ["--freqs", "1,3", "--bands", "1-3", "--cycles", "2", "--wind
 """The sweep's `spanmorph sysid sweep` flags beside joints, supply and backend (full: the defaults)."""
 BAND = "1-3"  # [rad/s] band model tuned on
 CLOSED_LOOP_TAU = 0.3  # [s] SIMC's closed-loop time constant
+AMPLITUDE = 8.0  # [% span] of the sine: 42-58 %, inside the 40-59 % the twin's joints reach together,
+# so the gains, not the antagonists' resistance, decide the error
 DURATION = 20  # [s] of sim time per bring-up
 START = 5  # [s] of sim time: the analysed window is [START, DURATION]
 STEP_NS = 10_000_000  # the valve driver's sample period (rig YAML sample_rate 100 Hz)
@@ -153,7 +156,8 @@ def run(out: Path, name: str, extra: list[str]) -> Run:
     """Step 3-4 for one set of gains: the lockstep bring-up recorded in ``out``/``name``, analysed."""
     bag, logs = out / name, out / f"{name}_logs"
     _bringup(["--sim", "--lockstep", "--record", "--bag", str(bag), "--duration", str(DURATION),
-              "--log-dir", str(logs), "--set", "span_command:profile.kind:=sine", *extra])
+              "--log-dir", str(logs), "--set", "span_command:profile.kind:=sine",
+              "--set", f"span_command:profile.amplitude:={AMPLITUDE}", *extra])
     stages, stamps = _stages(bag)
     window = set(range(START * 10**9, DURATION * 10**9 + 1, STEP_NS))
     missing = {topic: len(window.symmetric_difference(stamps[topic])) for topic in TOPICS}

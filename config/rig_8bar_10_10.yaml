@@ -8,21 +8,28 @@
       supply_pressure: 8.0e+5        # 8 bar gauge: the DMSP-10 limit
       shoulder:
         pam_type: dmsp10
-        radius: 0.0535               # stroke 0.28 of L0 over 90 deg
-        mounted_lengths: [0.258, 0.258]   # the sizing rule (docs/plant.md)
+        # The built joint (docs/plant.md, "Calibration to the paper"): the designed 53.5 mm crank, both
+        # muscles mounted 4.5 mm pre-stretched at 59.4 deg (the coupled IK's angle at 50 % span).
+        # The values are the plant's defaults, stated here as the rig's measurements.
+        radius: 0.0535
+        mounted_lengths: [0.3045, 0.3045]
+        neutral_offset: 0.2513             # [rad] from mid-range (45 deg): the mounting angle 59.4 deg
         valve:
-          exhaust_cda: 4.0e-7                    # calibrated vent-side restriction (docs/plant.md)
+          exhaust_cda: 3.5e-7                    # calibrated vent-side restriction (docs/plant.md)
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}     # calibrated series restriction (docs/plant.md)
       elbow:
         pam_type: dmsp10
-        radius: 0.0438               # stroke 0.28 of L0 over 110 deg
-        mounted_lengths: [0.258, 0.258]   # the sizing rule (docs/plant.md)
+        # A 37.2 mm crank, muscles mounted taut (at L0) at 120.3 deg (50 % span)
+        radius: 0.0372
+        mounted_lengths: [0.300, 0.300]
+        neutral_offset: 0.0925             # [rad] from mid-range (115 deg): the mounting angle 120.3 deg
         valve:
-          exhaust_cda: 4.0e-7
+          exhaust_cda: 3.5e-7
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}
       sensors:
         pot:                          # the simulated hardware's calibration; potentiometer_publisher
           shoulder: {offset_counts: 100.0}   # reads it back with the same numbers (keeps 0 rad off the ADC rail)
+      supply_ripple: {std: 0.017, tau: 10.0}    # regulator droop: 1.7 % (0.1 bar at 6 bar) over 10 s (Fig 7)
       solver: {method: rosenbrock2, step: 0.001}
     # Rig-wide sections read by several nodes (core.kinematics, core.mapping, core.dac); SI units, rad.
     # The valve DAC of the board, the one place it is set: joint_pid quantises with it, the
@@ -60,18 +67,18 @@ potentiometer_publisher:
       shoulder: {offset_counts: 100.0} # must match the potentiometer actually fitted (plant.sensors.pot in sim)
     filter: {position_tau: 0.0, velocity_tau: 0.05}
 
-# PID gains (V/rad, V/(rad s), V s/rad), hand-tuned on the simulated rig at 0.5 rad/s span sine
-# before the exhaust restriction was calibrated. `spanmorph tune` writes gains in this same format;
-# its gains track better on the sim (README, "Tracking"); these stay as the baseline.
+# PID gains (V/rad, V/(rad s), V s/rad), hand-tuned on the calibrated twin: kp 20 keeps the phase
+# lag of the Fig 15 span sine under 5 deg where the joints reach their limits (docs/plant.md).
+# `spanmorph tune` writes gains in this same format (README, "Tracking").
 joint_pid_shoulder:
   ros__parameters:
-    pid: {kp: 10.0, ki: 5.0, kd: 0.0, u_min: 3.0, u_max: 7.0}
+    pid: {kp: 20.0, ki: 5.0, kd: 0.0, u_min: 3.0, u_max: 7.0}
     watchdog_timeout: 0.1              # [s] stale feedback or target -> valve centred, ERROR
     watchdog_rate: 100.0               # [Hz] freshness check: trips within 0.1 s + 10 ms
 
 joint_pid_elbow:
   ros__parameters:
-    pid: {kp: 5.0, ki: 2.0, kd: 0.0, u_min: 3.0, u_max: 7.0}
+    pid: {kp: 20.0, ki: 5.0, kd: 0.0, u_min: 3.0, u_max: 7.0}
     watchdog_timeout: 0.1              # [s] stale feedback or target -> valve centred, ERROR
     watchdog_rate: 100.0               # [Hz] freshness check: trips within 0.1 s + 10 ms
 

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from spanmorph_ros.analysis.closed_loop import load_chain, loop_tracking, run_loop, write_loop_csv
 from spanmorph_ros.analysis.experiments import (
     BAR,
     Progress,
@@ -23,13 +24,16 @@ from spanmorph_ros.analysis.experiments import (
     run_many,
     write_csv,
 )
+from spanmorph_ros.analysis.fig15 import format_tracking
 from spanmorph_ros.cli import UsageError, number, params_file, pathname
 from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
+from spanmorph_ros.core.kinematics import IK_MODES
+from spanmorph_ros.core.mapping import SpanDomainError
 from spanmorph_ros.core.plant.rig import load_plant_params
 
-__all__ = ["MAX_PRESSURES", "MAX_SAMPLES", "MIN_SAMPLES_PER_CYCLE", "register", "run"]
+__all__ = ["MAX_PRESSURES", "MAX_SAMPLES", "MIN_SAMPLES_PER_CYCLE", "register", "run", "run_closed_loop"]
 
 MAX_SAMPLES = 1_000_000
 """Most samples in one run (cycles * 2 pi / omega / dt): about 100 MB of trajectory, 3 min of simulation."""
@@ -40,7 +44,7 @@ MIN_SAMPLES_PER_CYCLE = 10
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add ``experiment single-joint`` and ``experiment sine-voltage``."""
+    """Add ``experiment single-joint``, ``sine-voltage`` and ``closed-loop``."""
     p = sub.add_parser("experiment", help="offline experiments on the simulated rig", description=__doc__)
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
     for name, offset, amplitude, help_text in (
@@ -64,7 +68,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         k.add_argument("--workers", type=number(1, 64, kind=int), default=2, help="parallel processes, 1-64")
         k.add_argument("--config", type=pathname, default=None, help="rig params YAML (plant section)")
         k.add_argument("--out", type=pathname, required=True, help="output folder")
-    p.set_defaults(func=run)
+        k.set_defaults(func=run)
+    k = kinds.add_parser("closed-loop", help="Fig 15: the whole chain, default controller, a span sine")
+    k.add_argument("--offset", type=number(0.0, 100.0, "%"), default=50.0, help="span sine offset [%%]")
+    k.add_argument("--amplitude", type=number(0.0, 50.0, "%"), default=25.0, help="span sine amplitude [%%]")
+    k.add_argument("--omega", type=number(1e-3, 10.0, "rad/s"), default=0.2, help="span frequency [rad/s]")
+    k.add_argument("--cycles", type=number(2.0, 100.0, "cycles"), default=3.0,
+                   help="span cycles, 2-100; tracking is measured after the first")
+    k.add_argument("--ik-mode", choices=IK_MODES, default=None, help="override geometry.ik_mode")
+    k.add_argument("--seed", type=number(0, 2**31 - 1, kind=int), default=0,
+                   help="plant seed (supply ripple)")
+    k.add_argument("--config", type=pathname, default=None, help="rig params YAML")
+    k.add_argument("--out", type=pathname, required=True, help="output folder (loop.csv)")
+    k.set_defaults(func=run_closed_loop)
 
 
 def _pressures(text: str) -> list[float]:
@@ -126,4 +142,27 @@ def run(args: argparse.Namespace) -> int:
                 f"first stroke {first:.1f} deg (no repeating swing under 2 cycles)")
         print(f"{r.supply / BAR:g} bar: joint {told}, peak pressures "
               f"A {r.p_a.max() / BAR:.2f} bar, B {r.p_b.max() / BAR:.2f} bar")
+    return 0
+
+
+def run_closed_loop(args: argparse.Namespace) -> int:
+    """Close the loop offline on a span sine, write loop.csv, print the tracking table (Fig 15)."""
+    config = params_file(args.config) if args.config else default_config()
+    try:
+        chain = load_chain(config, args.ik_mode)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    period = 2.0 * math.pi / args.omega
+    span = lambda t: args.offset + args.amplitude * math.sin(args.omega * t)
+    try:
+        loop = run_loop(chain, span, args.cycles * period, seed=args.seed)
+    except SpanDomainError as exc:
+        raise UsageError(f"span {args.offset:g} +/- {args.amplitude:g} %: {exc}") from None
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {args.out}: cannot create the folder: {exc.strerror}") from None
+    write_loop_csv(loop, args.out / "loop.csv")
+    print(args.out / "loop.csv")
+    print(format_tracking(loop_tracking(loop, args.omega, start=period), args.omega))
     return 0

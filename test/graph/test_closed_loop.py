@@ -134,9 +134,10 @@ def lockstep_graph(tmp_path_factory):
     yield from _start(tmp_path_factory, described.nodes, described.params_files, "lockstep_logs")
 
 
-def test_measured_span_settles_at_40_then_60_in_sim_time(lockstep_graph):
+def test_measured_span_settles_at_44_then_56_in_sim_time(lockstep_graph):
+    # both inside the spans the calibrated twin can hold (40-59 %, docs/plant.md)
     _sup, _children, g = lockstep_graph
-    for target in (40.0, 60.0):
+    for target in (44.0, 56.0):
         # The sim does not wait for this node, so the setpoint lands at a sim time of its own: the
         # settling time starts at the last span command tick that still held the previous value.
         assert g.poll(lambda: len(g.commands) > 0, WALL_TIMEOUT)
@@ -152,8 +153,8 @@ def test_measured_span_settles_at_40_then_60_in_sim_time(lockstep_graph):
 def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     sup, children, g = graph
     pot = children["potentiometer_publisher"]
-    g.command_span(60.0)
-    assert g.poll(lambda: g.settled(60.0, time.monotonic() - 0.5), WALL_TIMEOUT)  # the precondition
+    g.command_span(56.0)
+    assert g.poll(lambda: g.settled(56.0, time.monotonic() - 0.5), WALL_TIMEOUT)  # the precondition
     sup.stop(pot)
     try:
         centred = lambda: all(q and q[-1][1] == 5.0 and q[-1][0] > g.state_t for q in g.valves.values())

@@ -228,8 +228,8 @@ def test_the_graph_split_across_two_hosts_tracks_fails_safe_on_link_loss_and_rec
     board, control, link = split_graph
     _wait("valves active across the link", lambda: _valves(board, 0.0, "active") is not None, UP, tmp_path)
     t0 = time.time()
-    _setpoint(control, 60.0)
-    _wait("60 % tracked across the link", lambda: _tracked(control, 60.0, t0), SETTLE, tmp_path)
+    _setpoint(control, 56.0)  # inside the spans the calibrated twin can hold (40-59 %, docs/plant.md)
+    _wait("56 % tracked across the link", lambda: _tracked(control, 56.0, t0), SETTLE, tmp_path)
 
     down = time.time()
     link("down")

@@ -78,3 +78,24 @@ def test_a_plant_error_in_a_worker_process_reaches_the_caller_intact():
     specs = [SineSpec("shoulder", 9e5, 5.0, 2.0, 1.0, 1, 0.02, 0)] * 2  # above the DMSP-20's 6 bar
     with pytest.raises(ConfigError, match="supply_pressure"):
         run_many(PlantParams(), specs, workers=2)
+
+
+def test_closed_loop_writes_the_run_and_prints_the_fig15_tracking(tmp_path, capsys):
+    out = tmp_path / "loop"
+    assert main(["experiment", "closed-loop", "--omega", "1", "--cycles", "2", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "loop.csv").open()))
+    assert len(rows) == round(2 * 2 * 3.141592653589793 / 1.0 / 0.01)
+    assert {"span_pct", "shoulder_target_deg", "elbow_measured_deg", "elbow_command_V"} <= set(rows[0])
+    spans = [float(r["span_pct"]) for r in rows]
+    assert min(spans) == pytest.approx(25.0, abs=0.01) and max(spans) == pytest.approx(75.0, abs=0.01)
+    text = capsys.readouterr().out
+    assert "tracking (span command sine fit: w = 1 rad/s)" in text
+    assert text.count("sine fit") == 3  # the header and one row per joint
+
+
+def test_closed_loop_refuses_a_span_outside_the_domain_in_one_line(tmp_path, capsys):
+    code = main(["experiment", "closed-loop", "--offset", "50", "--amplitude", "40",
+                 "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert code == 2 and "span 50 +/- 40 %" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()

@@ -132,19 +132,19 @@ def test_pressure_never_exceeds_supply_nor_the_muscle_limit(name):
     limits = [params.pam.get(getattr(params, j).pam_type).p_max for j in ACTIVE_JOINTS for _ in "AB"]
     assert np.all(traj.pressure.max(axis=0) <= limits)
     assert traj.pressure.min() > -0.2e5  # no deep vacuum either
-    assert np.ptp(np.degrees(traj.theta), axis=0).min() > 20.0  # both joints did work
+    assert np.ptp(np.degrees(traj.theta), axis=0).min() > 10.0  # both joints did work (reach +-9 deg, +-13 deg)
 
 
 @settings(max_examples=15, deadline=None)
 @given(st.lists(st.floats(min_value=0.0, max_value=10.0), min_size=1, max_size=6))
 def test_pressure_stays_within_supply_for_any_command_sequence(levels):
-    # A muscle that the coasting joint lengthens is compressed faster than the line and the exhaust
-    # restriction vent it: it may pass the supply by up to ~800 Pa (0.13 %, worst of all 3-step
-    # sequences of 0, 3, 5, 7, 10 V on either joint); never by 0.5 %, well inside the 1 % margin
-    # above each muscle's limit at which the plant raises PressureLimitError.
+    # A muscle that the moving joint lengthens is compressed faster than the line and the exhaust
+    # restriction vent it: the elbow's may pass the supply by 0.002 % (the shoulder's, with its
+    # larger muscles, 0.15 %: worst of all 3-step sequences of 0, 3, 5, 7, 10 V), never by 0.1 %,
+    # well inside the 1 % margin above each muscle's limit at which the plant raises PressureLimitError.
     rig = Rig(PlantParams(), joints=("elbow",))
     traj = rig.run([[u] for u in levels for _ in range(15)], 0.02)
-    assert traj.pressure.max() <= rig.params.supply_pressure * (1 + 5e-3)
+    assert traj.pressure.max() <= rig.params.supply_pressure * (1 + 1e-3)
 
 
 def test_a_pressure_above_the_muscle_limit_is_reported():
@@ -209,7 +209,7 @@ def test_invalid_rig_yaml_names_file_key_and_range(tmp_path, plant_yaml, key, al
 
 
 def test_solver_settings_that_would_be_inaccurate_are_rejected(tmp_path):
-    path = _write(tmp_path, "      solver: {step: 0.005}\n      elbow:\n        line: {cda_a: 3.0e-6}\n")
+    path = _write(tmp_path, "      solver: {step: 0.003}\n      elbow:\n        line: {cda_a: 3.0e-6}\n")
     with pytest.raises(ConfigError, match=r"plant\.solver\.step: elbow: the pressure dynamics"):
         load_plant_params(path)
     path = _write(tmp_path, "      shoulder:\n        valve: {flow_model: orifice}\n")
@@ -256,17 +256,17 @@ def test_step_codes_applies_the_code_as_it_is_and_step_quantises_once():
 
 
 def test_the_supply_ripple_is_an_ornstein_uhlenbeck_process_of_its_parameters():
-    ripple = SupplyRipple(RippleParams(std=1.0e4, tau=0.5), seed=3)
+    ripple = SupplyRipple(RippleParams(std=0.02, tau=0.5), seed=3)
     x = np.array([ripple.advance(0.05) for _ in range(40000)])  # 2000 s, 2000 correlation times
-    assert x.std() == pytest.approx(1.0e4, rel=0.05)
+    assert x.std() == pytest.approx(0.02, rel=0.05)
     lag = round(0.5 / 0.05)  # one correlation time: autocorrelation 1/e
     assert np.corrcoef(x[:-lag], x[lag:])[0, 1] == pytest.approx(math.exp(-1.0), abs=0.05)
-    again = SupplyRipple(RippleParams(std=1.0e4, tau=0.5), seed=3)
+    again = SupplyRipple(RippleParams(std=0.02, tau=0.5), seed=3)
     assert [again.advance(0.05) for _ in range(100)] == x[:100].tolist()
 
 
-def test_a_rippling_supply_reaches_the_fed_muscle_reproducibly_and_within_its_limit():
-    params = dataclasses.replace(PlantParams(), supply_ripple=RippleParams(std=0.2e5, tau=1.0))
+def test_a_drooping_supply_reaches_the_fed_muscle_reproducibly_and_never_exceeds_its_set_pressure():
+    params = dataclasses.replace(PlantParams(), supply_ripple=RippleParams(std=0.033, tau=1.0))  # 0.2 bar
     runs = []
     for seed in (1, 1, 2):
         rig = quiet_rig(params, seed=seed)
@@ -279,7 +279,7 @@ def test_a_rippling_supply_reaches_the_fed_muscle_reproducibly_and_within_its_li
     (s1, f1), (s1b, f1b), (s2, f2) = runs
     assert np.array_equal(s1, s1b) and np.array_equal(f1, f1b)  # the seed fixes it
     assert not np.array_equal(s1, s2)
-    assert s1.max() <= 6.0e5 and np.ptp(s1) > 0.2e5  # capped at the DMSP-20 limit, and it varies
+    assert s1.max() <= 6.0e5 and np.ptp(s1) > 0.2e5  # it droops below the set pressure, never above
     late = slice(500, None)  # filled: the muscle follows the supply, behind it by its fill lag
     assert np.ptp(f1[late]) > 0.1e5 and np.corrcoef(f1[late], s1[late])[0, 1] > 0.8
     assert f1.max() <= 6.0e5

@@ -74,9 +74,15 @@ def test_amplitude_falls_with_frequency(short):
     amplitudes = [p.point.y_amplitude for p in result.points]
     assert all(p.ok for p in result.points)
     assert all(a > b for a, b in zip(amplitudes, amplitudes[1:], strict=False))
-    assert 1.0 < math.degrees(amplitudes[-1]) < 5.0  # paper: 1-5 deg at 10-25 rad/s
     phases = [p.point.phase for p in result.points]
     assert all(a > b for a, b in zip(phases, phases[1:], strict=False))  # lag grows: first-order-like
+
+
+@pytest.mark.xfail(strict=True, reason="0.6 deg at 10 rad/s on the calibrated shoulder (test_plant_joint, "
+                   "docs/plant.md: the finding yields to Figs 5 and 15)")
+def test_the_amplitude_at_10_rad_s_is_1_to_5_degrees(short):
+    _, _, result = short
+    assert 1.0 < math.degrees(result.points[-1].point.y_amplitude) < 5.0  # paper: 1-5 deg at high w
 
 
 def test_each_band_model_fits_its_own_band_best(short):
@@ -225,11 +231,13 @@ def test_cli_sweep_from_a_bag_writes_results_and_figures(short, tmp_path, capsys
     assert main(["sysid", "sweep", "--backend", "bag", "--bag", str(bag), "--freqs", "1,3,5", "--cycles", "2",
                  "--window", "2", "--bands", "1-3,3-5", "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "band models" in text and "1-3: 0.2" in text
     for name in ("results.json", "bode.png", "validation.png"):
         assert (out / name).stat().st_size > 1000
     doc = json.loads((out / "results.json").read_text())
-    assert set(doc["joints"]["shoulder"]["bands"]) == {"1-3", "3-5"}
+    bands = doc["joints"]["shoulder"]["bands"]
+    assert set(bands) == {"1-3", "3-5"}
+    printed = Model.from_dict(bands["1-3"]["model"]).describe()  # the table shows the model it saved
+    assert "band models" in text and f"1-3: {printed}" in text
 
 
 @pytest.mark.parametrize(("argv", "message"), [

@@ -72,9 +72,10 @@ spring, and the damping of the friction, the stop and b (all [1/s^2] and [1/s]);
 class JointParams:
     """One actuated joint. Defaults: the shoulder (YAML section ``plant.shoulder``).
 
-    The default radius and mounted lengths are :func:`sizing_rule`'s (53.5 mm and 258 mm for
-    90 deg of DMSP-20-300): the geometry the rig was designed with. A rig config states its
-    measured values. J, b are placeholders [A].
+    Defaults: the 6 bar rig as calibrated to the paper (docs/plant.md, "Calibration to the paper"):
+    the designed 53.5 mm crank (:func:`sizing_rule`'s radius for 90 deg), both DMSP-20 muscles
+    mounted 4.5 mm pre-stretched at 59.4 deg, the coupled IK's shoulder angle at 50 % span [A].
+    J, b are placeholders [A].
     """
 
     pam_type: str = param("dmsp20", "muscle type of the pair", choices=PAM_TYPES)
@@ -83,11 +84,11 @@ class JointParams:
     radius: float = param(0.0535, "pulley radius r (bell crank: crank length), measured", unit="m",
                           lo=1e-3, hi=1.0)
     bell_crank: bool = param(False, "bell crank: muscle travel r sin q, moment arm r cos q [A]")
-    mounted_lengths: tuple[float, ...] = param((0.258, 0.258), "lengths [L_A, L_B] of the two muscles "
+    mounted_lengths: tuple[float, ...] = param((0.3045, 0.3045), "lengths [L_A, L_B] of the two muscles "
                                                "at the mounting angle, measured (longer than L0: "
                                                "pre-tensioned)", unit="m", lo=0.01, hi=3.0)
-    neutral_offset: float = param(0.0, "mounting angle q_n: the joint angle, from mid-range theta_c, at "
-                                  "which the muscles have their mounted lengths", unit="rad",
+    neutral_offset: float = param(0.2513, "mounting angle q_n: the joint angle, from mid-range theta_c, "
+                                  "at which the muscles have their mounted lengths", unit="rad",
                                   lo=-math.pi / 2, hi=math.pi / 2)
     inertia: float = param(0.02, "moment of inertia J about the joint (placeholder) [A]",
                            unit="kg m^2", lo=1e-6, hi=100.0)
@@ -123,15 +124,23 @@ class ElbowParams(JointParams):
     """Elbow defaults (YAML section ``plant.elbow``): DMSP-10 pair, 110 deg actuated range.
 
     The window 60-170 deg (inside Table 1's 0-180) covers the elbow flexion the coupled IK needs
-    over the hard span bounds 14.5-79 % (about 78-160 deg) with margin [A]; r = 43.8 mm, mounted at
-    258 mm (:func:`sizing_rule` over 110 deg, as for the shoulder).
+    over the hard span bounds 14.5-79 % (about 78-160 deg) with margin [A]. Calibrated (docs/plant.md):
+    a 37.2 mm crank, the DMSP-10 muscles mounted taut (at L0) at 120.3 deg, the coupled IK's elbow
+    angle at 50 % span [A].
     """
 
     pam_type: str = param("dmsp10", "muscle type of the pair", choices=PAM_TYPES)
     range: tuple[float, ...] = param((math.radians(60.0), math.radians(170.0)),
                                      "end stops [min, max] of theta (110 deg actuated) [A]", unit="rad",
                                      lo=-math.pi, hi=2 * math.pi)
-    radius: float = param(0.0438, "pulley radius r (bell crank: crank length)", unit="m", lo=1e-3, hi=1.0)
+    radius: float = param(0.0372, "pulley radius r (bell crank: crank length), measured", unit="m",
+                          lo=1e-3, hi=1.0)
+    mounted_lengths: tuple[float, ...] = param((0.300, 0.300), "lengths [L_A, L_B] of the two muscles "
+                                               "at the mounting angle, measured (longer than L0: "
+                                               "pre-tensioned)", unit="m", lo=0.01, hi=3.0)
+    neutral_offset: float = param(0.0925, "mounting angle q_n: the joint angle, from mid-range theta_c, "
+                                  "at which the muscles have their mounted lengths", unit="rad",
+                                  lo=-math.pi / 2, hi=math.pi / 2)
     inertia: float = param(0.005, "moment of inertia J about the joint (placeholder) [A]",
                            unit="kg m^2", lo=1e-6, hi=100.0)
 

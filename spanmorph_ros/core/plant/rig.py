@@ -70,28 +70,29 @@ class PressureLimitError(PlantError):
 class RippleParams:
     """Slow variation of the supply pressure (YAML section ``plant.supply_ripple``).
 
-    A seeded Ornstein-Uhlenbeck process of standard deviation ``std`` and correlation time ``tau``
-    added to the supply, drawn once per held command and capped at the muscles' limit: the
-    regulator's droop and recovery under the rig's varying flow, which makes the muscle pressures
-    differ from cycle to cycle (paper Fig 7) [A].
+    The regulator's droop and recovery under the rig's varying flow, which makes the muscle pressures
+    differ from cycle to cycle (paper Fig 7) [A]: the supply is its set pressure times (1 - |x|),
+    x a seeded Ornstein-Uhlenbeck process of standard deviation ``std`` and correlation time
+    ``tau``, drawn once per held command. A regulator droops below its set pressure, never above.
     """
 
-    std: float = param(0.0, "standard deviation of the supply pressure variation (0: a steady supply) [A]",
-                       unit="Pa", lo=0.0, hi=1.0e5)
+    std: float = param(0.0, "standard deviation of the droop process, as a fraction of the set supply "
+                       "(0: a steady supply) [A]", lo=0.0, hi=0.2)
     tau: float = param(5.0, "correlation time of the variation [A]", unit="s", lo=0.01, hi=1e4)
 
 
 class SupplyRipple:
-    """The seeded supply variation of :class:`RippleParams`: an exact Ornstein-Uhlenbeck update per step."""
+    """The seeded supply variation of :class:`RippleParams` (a fraction of the supply): an exact
+    Ornstein-Uhlenbeck update per step."""
 
     def __init__(self, params: RippleParams, seed: int) -> None:
         self.params = params
         self._rng = random.Random(f"supply ripple {seed}")
         self.value = 0.0
-        """The current variation [Pa]."""
+        """The current variation, a fraction of the supply."""
 
     def advance(self, dt: float) -> float:
-        """Move the variation on by ``dt`` [s]; returns it [Pa]."""
+        """Move the variation on by ``dt`` [s]; returns it (a fraction of the supply)."""
         decay = math.exp(-dt / self.params.tau)
         self.value = (self.value * decay
                       + self.params.std * math.sqrt(1.0 - decay * decay) * self._rng.gauss(0.0, 1.0))
@@ -303,7 +304,6 @@ class Rig:
         self.dac = Dac(params.dac)
         """The DAC of every valve (``params.dac``)."""
         self._sensors = SimulatedSensors(params.sensors, self.joint_names, seed)
-        self._supply_cap = min(m.pam.p_max for m in self._models)
         self.reset()
 
     @classmethod
@@ -480,8 +480,7 @@ class Rig:
 
     def _advance(self, dt: float) -> None:
         if self.params.supply_ripple.std:
-            variation = self._ripple.advance(dt)
-            self._set_supply(min(max(0.0, self.params.supply_pressure + variation), self._supply_cap))
+            self._set_supply(self.params.supply_pressure * max(0.0, 1.0 - abs(self._ripple.advance(dt))))
         advance = self._stepper.advance
         self._y = [advance(m.rhs, y, u, dt, inv_tau) for m, y, u, inv_tau
                    in zip(self._models, self._y, self._u_dac, self._inv_tau, strict=True)]
