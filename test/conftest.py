@@ -17,8 +17,15 @@ import os
 import time
 from pathlib import Path
 
+from hypothesis import settings
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+
+# Hypothesis' default 200 ms per-example deadline is a timing assertion: on a loaded machine an
+# example of test_protocol took longer and failed. Time belongs in bench/, so the suite has none.
+settings.register_profile("suite", deadline=None)
+settings.load_profile("suite")
 
 SHM = Path("/dev/shm")
 SHM_SETTLE = 5.0

@@ -265,7 +265,13 @@ def test_non_finite_feedback_holds_the_output_then_centres_it_as_stale(kp_only, 
     last_good = tester.sent_stamps[-1]
     n_cmd = len(tester.commands)
     tester.feed_until(lambda: tester.states[-1].held and tester.level() == WARN, feed=(TARGET, value))
-    assert all(c.volts == held for c in tester.commands[n_cmd:])  # held while fresh enough
+    # Held while the last good feedback is fresh enough, judged by stamps: a tester held up past the
+    # 0.1 s watchdog on a loaded machine sees the valve centred meanwhile (the fail-safe judged below).
+    timeout = node._watchdog.timeout
+    after = tester.commands[n_cmd:]
+    fresh = [c for c in after if (stamp_ns(c.header.stamp) - last_good) * 1e-9 <= timeout]
+    assert all(c.volts == held for c in fresh)
+    assert all(c.volts in (held, 5.0) for c in after)  # held, or centred once stale: nothing else
     assert "held updates" in tester.diags[-1].message and node._pid.fault_count >= 1
     # a non-finite reading is no fresh feedback: the valve is centred once it lasts the timeout
     tester.feed_until(lambda: tester.level() == ERROR, feed=(TARGET, value))
