@@ -1,6 +1,11 @@
 """Test-wide settings: DDS stays on loopback, every test process gets its own ROS domain, and Fast
 DDS shared memory that dead processes left behind is removed before and after the session.
 
+The domain (unless ROS_DOMAIN_ID is set) is one of 1-100 that no other test session on this
+machine holds: each session holds an exclusive lock on ``<tmp>/spanmorph-ros-domains/<id>.lock``
+while it runs. ``1 + pid % 100`` alone let two sessions run side by side share a domain (1 in 100
+per pair), and then a node of one feeds the other's subscribers.
+
 A process that dies without destroying its DDS participant (the tests SIGKILL nodes on purpose:
 a recorder's crash recovery, the supervisors' kill after the stop timeout) leaves its Fast DDS
 shared-memory files in /dev/shm: its segment (``fastrtps_<id>``, 0.5 MiB, with its ``_el`` lock)
@@ -13,14 +18,41 @@ such file that no living process maps (``/proc/*/maps``) and that is older than
 
 from __future__ import annotations
 
+import fcntl
 import os
+import tempfile
 import time
 from pathlib import Path
+from typing import IO
 
 from hypothesis import settings
 
+DOMAINS = range(1, 101)
+"""ROS domains the sessions take (test_setpoint_cli adds 100 for an empty graph of its own)."""
+_domain_lock: list[IO[str]] = []  # the open lock file of this session's domain, held to the end
+
+
+def claim_domain() -> int:
+    """The first domain of :data:`DOMAINS`, from ``pid % 100`` on, whose lock this session can take."""
+    folder = Path(tempfile.gettempdir()) / "spanmorph-ros-domains"
+    folder.mkdir(exist_ok=True)
+    first = os.getpid() % len(DOMAINS)
+    for k in range(len(DOMAINS)):
+        domain = DOMAINS[(first + k) % len(DOMAINS)]
+        lock = (folder / f"{domain}.lock").open("w")
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.close()
+            continue
+        _domain_lock.append(lock)
+        return domain
+    raise RuntimeError(f"every ROS domain of {DOMAINS} is held by another test session")
+
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+if "ROS_DOMAIN_ID" not in os.environ:
+    os.environ["ROS_DOMAIN_ID"] = str(claim_domain())
 
 # Hypothesis' default 200 ms per-example deadline is a timing assertion: on a loaded machine an
 # example of test_protocol took longer and failed. Time belongs in bench/, so the suite has none.
