@@ -345,16 +345,24 @@ def probe_state(probe: ValveProbe, joint: str) -> Callable[[int, str], Callable[
 
 
 def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_with_it(ros, spawn, tmp_path):
+    """Free-running at 5x real time: /clock never runs ahead of the asked factor, and every step is
+    one 10 ms sample stamped with its sim time.
+
+    How close to 5x it gets depends on the CPU it is given (beside two busy loops it made 2.25x
+    once), so that is measured in bench/lockstep.py (asked 3x: 3.00-3.06x), not asserted here. Ahead
+    of the factor is wrong on any machine: over a 2 s window, late receipt of the window's first
+    /clock can make it look at most 1 + 0.1 s / 2 s faster, hence the 10 % allowed.
+    """
     proc = spawn(driver_cmd("sim.publish_clock:=true", "sim.real_time_factor:=5.0", "use_sim_time:=true"),
                  NAME)
     try:
         probe = ValveProbe()
         probe.spin_until(lambda: len(probe.clock) >= 50)
         first = len(probe.clock)
-        probe.spin_for(1.0)
+        probe.spin_for(2.0)
         window = probe.clock[first:]
         rate = (window[-1][1] - window[0][1]) * 1e-9 / (window[-1][0] - window[0][0])
-        assert 2.5 < rate < 7.5  # asked 5x real time; tolerant: the machine is shared
+        assert 0.0 < rate <= 5.0 * 1.1  # sim time advances, never faster than asked
         raw = probe.raw[5:]
         newest = max(stamp_ns(m.header.stamp) for m in raw)
         probe.spin_until(lambda: probe.clock[-1][1] >= newest)  # a step publishes its samples, then /clock
