@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
+from itertools import pairwise
 
 import pytest
 from harness import Probe, Status, stop
@@ -84,6 +85,17 @@ class PidHarness(Probe):
             state_msg.header.stamp = stamp
             self.state_pub.publish(state_msg)
             self.sent_stamps.append(stamp_ns(stamp))
+
+    def commands_after(self, stamp: int) -> list[ValveCommand]:
+        """The valve commands stamped after ``stamp`` [ns], oldest first (the node stamps them when sent).
+
+        Judged by stamps, not by an index into :attr:`commands`: the executor takes one message per
+        topic per wait, so the commands seen can lag the PID steps and statuses seen."""
+        return [c for c in self.commands if stamp_ns(c.header.stamp) > stamp]
+
+    def centre_after(self, stamp: int) -> ValveCommand | None:
+        """The first centre command stamped after ``stamp`` [ns], if one is in."""
+        return next((c for c in self.commands_after(stamp) if c.volts == 5.0), None)
 
     def controlling(self) -> bool:
         """The node has published a PID step of the latest inputs and reports OK."""
@@ -233,12 +245,11 @@ def test_watchdog_centres_the_valve_and_recovers(pi, stops):
     # watchdog on a loaded machine resets it: the fail-safe this test judges)
     tester.feed_until(lambda: len(tester.states) >= 10 and tester.controlling()
                       and tester.states[-1].i_term > 0.0, feed=(TARGET, MEASURED))
-    n_cmd = len(tester.commands)
-    # one input stops (the other keeps coming): centre at once, ERROR
-    tester.feed_until(lambda: any(c.volts == 5.0 for c in tester.commands[n_cmd:])
-                      and tester.level() == ERROR, feed=(TARGET, MEASURED), skip=stops)
     last = (tester.sent_stamps if stops == "/joints/state" else tester.target_stamps)[-1]
-    centre = next(c for c in tester.commands[n_cmd:] if c.volts == 5.0)
+    # one input stops (the other keeps coming): centre at once, ERROR
+    tester.feed_until(lambda: tester.centre_after(last) is not None and tester.level() == ERROR,
+                      feed=(TARGET, MEASURED), skip=stops)
+    centre = tester.centre_after(last)
     assert centre.dac_counts == 128
     assert (stamp_ns(centre.header.stamp) - last) * 1e-9 <= 0.2
     error = tester.reported(tester.status, level=ERROR)[0]
@@ -259,24 +270,30 @@ BAD_VALUES = {"nan": math.nan, "+inf": math.inf, "-inf": -math.inf}
 
 @pytest.mark.parametrize("value", BAD_VALUES.values(), ids=BAD_VALUES.keys())
 def test_non_finite_feedback_holds_the_output_then_centres_it_as_stale(kp_only, value):
+    """Each PID step on a non-finite reading repeats the step before it; the valve is centred once the
+    last good feedback is ``watchdog_timeout`` old.
+
+    Judged by the PID's own steps (/pid/shoulder/state) and by stamps, not by arrival order: the
+    tester takes one message per topic per wait, so its list of commands can lag its list of steps,
+    and a tester held up past the 0.1 s watchdog on a loaded machine sees the valve centred between
+    two held steps (the fail-safe, which adds no step)."""
     tester, node = kp_only
     tester.feed_until(tester.controlling, feed=(TARGET, MEASURED))
-    held = tester.commands[-1].volts
     last_good = tester.sent_stamps[-1]
-    n_cmd = len(tester.commands)
+    n_state = len(tester.states)
     tester.feed_until(lambda: tester.states[-1].held and tester.level() == WARN, feed=(TARGET, value))
-    # Held while the last good feedback is fresh enough, judged by stamps: a tester held up past the
-    # 0.1 s watchdog on a loaded machine sees the valve centred meanwhile (the fail-safe judged below).
-    timeout = node._watchdog.timeout
-    after = tester.commands[n_cmd:]
-    fresh = [c for c in after if (stamp_ns(c.header.stamp) - last_good) * 1e-9 <= timeout]
-    assert all(c.volts == held for c in fresh)
-    assert all(c.volts in (held, 5.0) for c in after)  # held, or centred once stale: nothing else
+    steps = tester.states[n_state - 1:]
+    repeats = [(a.output, b.output) for a, b in pairwise(steps) if b.held]
+    assert repeats and all(b == a for a, b in repeats), f"(previous, held) outputs: {repeats}"
+    outputs = {s.output for s in steps} | {5.0}  # every command is a PID step's output or the centre
+    after = tester.commands_after(last_good)
+    assert all(c.volts in outputs for c in after), [c.volts for c in after]
     assert "held updates" in tester.diags[-1].message and node._pid.fault_count >= 1
     # a non-finite reading is no fresh feedback: the valve is centred once it lasts the timeout
-    tester.feed_until(lambda: tester.level() == ERROR, feed=(TARGET, value))
+    tester.feed_until(lambda: tester.centre_after(last_good) is not None and tester.level() == ERROR,
+                      feed=(TARGET, value))
     assert "valve centred: /joints/state stale for" in tester.diags[-1].message
-    centre = next(c for c in tester.commands[n_cmd:] if c.volts == 5.0)
+    centre = tester.centre_after(last_good)
     assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 <= 0.2  # 0.1 s + a 50 Hz check, by stamps
     tester.feed_until(lambda: tester.level() == OK and not tester.states[-1].held, feed=(TARGET, MEASURED))
 
@@ -286,13 +303,14 @@ def test_a_non_finite_target_stream_ends_centred_with_error_not_held_open(kp_onl
     tester, _ = kp_only
     tester.feed_until(tester.controlling, feed=(TARGET, MEASURED))
     last_good = tester.sent_stamps[-1]  # the stamp of the last good target too
-    n_cmd, n_state = len(tester.commands), len(tester.states)
-    tester.feed_until(lambda: tester.level() == ERROR, feed=(value, MEASURED))
+    n_state = len(tester.states)
+    tester.feed_until(lambda: tester.centre_after(last_good) is not None and tester.level() == ERROR,
+                      feed=(value, MEASURED))
     message = tester.diags[-1].message
     assert "valve centred: /joints/target stale for" in message
     assert f"/joints/target refused: shoulder target {value} rad is not finite" in message
     assert all(s.setpoint == TARGET and not s.held for s in tester.states[n_state:])  # never used
-    centre = next(c for c in tester.commands[n_cmd:] if c.volts == 5.0)
+    centre = tester.centre_after(last_good)
     assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 <= 0.2
     first = tester.commands.index(centre)
     tester.feed_until(lambda: len(tester.commands) >= first + 10, feed=(value, MEASURED))
@@ -377,14 +395,14 @@ def test_a_malformed_joint_state_is_refused_whole_and_never_refreshes(kp_only, t
     tester, _ = kp_only
     build, reason = MALFORMED[case]
     tester.feed_until(tester.controlling, feed=(TARGET, MEASURED))
-    n_state, n_cmd = len(tester.states), len(tester.commands)
+    n_state, last_good = len(tester.states), tester.sent_stamps[-1]
     bad = {"target_msg" if topic == "/joints/target" else "state_msg": build()}
-    tester.feed_until(lambda: tester.level() == ERROR, feed=(TARGET, MEASURED), **bad)
+    tester.feed_until(lambda: tester.centre_after(last_good) is not None and tester.level() == ERROR,
+                      feed=(TARGET, MEASURED), **bad)
     message = tester.diags[-1].message
     assert f"valve centred: {topic} stale for" in message and f"{topic} refused: " in message
     assert reason in message
     assert all(MARK not in (s.setpoint, s.measurement) for s in tester.states[n_state:])  # never read partly
-    assert any(c.volts == 5.0 for c in tester.commands[n_cmd:])
     tester.feed_until(tester.controlling, feed=(TARGET, MEASURED))
 
 
@@ -409,11 +427,10 @@ def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bou
         tester.spin_until(lambda: len(tester.states) >= 3 and tester.controlling(), 15.0, feed,
                           what="control")
         os.killpg(proc.pid, sig)
-        n_cmd = len(tester.commands)
-        centred = lambda: any(c.volts == 5.0 for c in tester.commands[n_cmd:]) and tester.level() == ERROR
+        centred = lambda: tester.centre_after(max(feedback)) is not None and tester.level() == ERROR
         tester.spin_until(centred, 3.0, feed, what="a centred valve with an ERROR")
         last = max(feedback)
-        centre = next(c for c in tester.commands if c.volts == 5.0 and stamp_ns(c.header.stamp) > last)
+        centre = tester.centre_after(last)
         assert (stamp_ns(centre.header.stamp) - last) * 1e-9 <= 0.2  # by stamps: 0.1 s + a 100 Hz check
         assert "valve centred: /joints/state stale for" in tester.diags[-1].message
     finally:
