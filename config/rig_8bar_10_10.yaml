@@ -15,7 +15,7 @@
         mounted_lengths: [0.3045, 0.3045]
         neutral_offset: 0.2513             # [rad] from mid-range (45 deg): the mounting angle 59.4 deg
         valve:
-          exhaust_cda: 3.5e-7                    # calibrated vent-side restriction (docs/plant.md)
+          exhaust_cda: 3.7e-7                    # calibrated vent-side restriction (docs/plant.md)
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}     # calibrated series restriction (docs/plant.md)
       elbow:
         pam_type: dmsp10
@@ -24,7 +24,7 @@
         mounted_lengths: [0.300, 0.300]
         neutral_offset: 0.0925             # [rad] from mid-range (115 deg): the mounting angle 120.3 deg
         valve:
-          exhaust_cda: 3.5e-7
+          exhaust_cda: 3.7e-7
         line: {cda_a: 5.0e-7, cda_b: 5.0e-7}
       sensors:
         pot:                          # the simulated hardware's calibration; potentiometer_publisher

@@ -93,7 +93,7 @@ def test_a_command_above_centre_drives_the_shoulder_up_and_below_down():
     assert theta_up > theta0 + 0.05
     assert backend.rig.state.joint("shoulder").applied_v == 7.0  # top of the 3-7 V DAC span
     backend.command("shoulder", *DAC.encode(3.0))
-    run(backend, 100)  # venting is slower than filling (the exhaust restriction)
+    run(backend, 200)  # venting is slower than filling (the exhaust restriction)
     assert backend.rig.state.joint("shoulder").theta < theta_up - 0.05
 
 

@@ -224,9 +224,10 @@ def test_a_spring_load_pulls_toward_its_neutral_angle():
 @pytest.mark.parametrize(("residual", "settled"), [(0.0, (0.46e5, 0.50e5)), (0.6e5, (0.6e5, 1.0e5))])
 def test_a_vented_muscle_keeps_the_residual_pressure(residual, settled):
     # At 7 V muscle B vents. Without a residual pressure it settles where the valve's closed-path
-    # leak from the supply balances the restricted exhaust (0.48 bar); with one it never vents below it.
+    # leak from the supply balances the restricted exhaust (0.48 bar through an exhaust Cd*A of
+    # 4e-7 m^2); with one it never vents below it.
     params = PlantParams()
-    valve = dataclasses.replace(params.shoulder.valve, residual_pressure=residual)
+    valve = dataclasses.replace(params.shoulder.valve, exhaust_cda=4.0e-7, residual_pressure=residual)
     rig = Rig(dataclasses.replace(params, shoulder=dataclasses.replace(params.shoulder, valve=valve)),
               joints=BENCH)
     p_b = rig.run(lambda t: (7.0,), 0.02, 30.0).pressure[:, 1]

@@ -73,7 +73,7 @@ class ValveParams:
                          lo=0.01, hi=1.0)
     leak: float = param(0.005, "leakage conductance of a closed path as a fraction of C [A]",
                         lo=0.0, hi=0.2)
-    exhaust_cda: float = param(3.5e-7, "series restriction Cd*A of the exhaust ports (silencers); 0 = "
+    exhaust_cda: float = param(3.7e-7, "series restriction Cd*A of the exhaust ports (silencers); 0 = "
                                "unrestricted [A]", unit="m^2", lo=0.0, hi=1e-4)
     residual_pressure: float = param(0.0, "gauge pressure a vented muscle keeps: its exhaust path opens "
                                      "only above it (the cracking pressure of the exhaust silencer path; "
