@@ -50,16 +50,9 @@ def claim_domain() -> int:
     raise RuntimeError(f"every ROS domain of {DOMAINS} is held by another test session")
 
 
-from hypothesis import settings
-
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 if "ROS_DOMAIN_ID" not in os.environ:
     os.environ["ROS_DOMAIN_ID"] = str(claim_domain())
-
-# Hypothesis' default 200 ms per-example deadline is a timing assertion: on a loaded machine an
-# example of test_protocol took longer and failed. Time belongs in bench/, so the suite has none.
-settings.register_profile("suite", deadline=None)
-settings.load_profile("suite")
 
 # Hypothesis' default 200 ms per-example deadline is a timing assertion: on a loaded machine an
 # example of test_protocol took longer and failed. Time belongs in bench/, so the suite has none.

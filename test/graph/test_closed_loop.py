@@ -171,7 +171,7 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     # Control resumes on its own, with no other restart (how well it tracks is the lockstep test's),
     # judged on spans stamped after the last feedback before the stop: spans still queued in this
     # node from before the stop carry receive times after the restart.
-    assert g.poll(lambda: g.settled(60.0, last_stamp + 1e-6, sim=True), WALL_TIMEOUT)
+    assert g.poll(lambda: g.settled(56.0, last_stamp + 1e-6, sim=True), WALL_TIMEOUT)
     # The listener takes one callback per spin, so the status may still be queued behind the spans.
     assert g.poll(lambda: g.reported_error("joint_pid_shoulder", t_restart, error=False), 2.0), [
         (round(s.rx - t_restart, 2), s.level, s.message)
@@ -191,7 +191,7 @@ def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):
     _sup, _children, g = graph
     assert g.params.wait_for_service(timeout_sec=5.0)
     g.spin_for(1.0)
-    old_kp, new_kp, ki = 10.0, 20.0, 5.0  # joint_pid_shoulder in the rig YAML, then the new kp
+    old_kp, new_kp, ki = 20.0, 40.0, 5.0  # joint_pid_shoulder in the rig YAML, then the new kp
     law = PidParams()  # antiwindup and t_track: the rig YAML keeps the defaults
     assert law.antiwindup == "back_calculation"
     request = SetParameters.Request(parameters=[Parameter(

@@ -40,8 +40,8 @@ def test_fig15_measured_amplitude_is_about_half_the_demand_and_in_phase():
 
 
 @pytest.mark.xfail(strict=True, reason="paper_literal's shoulder demand (57-90 deg, clamped at 90 deg for a "
-                   "third of the cycle) lies above the band the coupled mounting centres: ratio 0.28 "
-                   "shoulder, 0.35 elbow (docs/plant.md)")
+                   "third of the cycle) lies above the band the coupled mounting centres: ratio 0.27 "
+                   "shoulder, 0.34 elbow (docs/plant.md)")
 def test_fig15_in_paper_literal_mode_too():
     for joint, r in fig15("paper_literal").items():
         assert r.amplitude_ratio == pytest.approx(0.45, abs=0.10), joint

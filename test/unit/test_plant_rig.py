@@ -132,7 +132,7 @@ def test_pressure_never_exceeds_supply_nor_the_muscle_limit(name):
     limits = [params.pam.get(getattr(params, j).pam_type).p_max for j in ACTIVE_JOINTS for _ in "AB"]
     assert np.all(traj.pressure.max(axis=0) <= limits)
     assert traj.pressure.min() > -0.2e5  # no deep vacuum either
-    assert np.ptp(np.degrees(traj.theta), axis=0).min() > 10.0  # both joints did work (reach +-9 deg, +-13 deg)
+    assert np.ptp(np.degrees(traj.theta), axis=0).min() > 10.0  # both joints did work (reach +-9, +-13 deg)
 
 
 @settings(max_examples=15, deadline=None)
