@@ -21,7 +21,7 @@ import pytest
 from harness import bench_module
 
 JOINTS = ("shoulder", "elbow")
-README_RMS = {"shoulder": (0.0517, 0.0328), "elbow": (0.0238, 0.0115)}
+README_RMS = {"shoulder": (0.0081, 0.0037), "elbow": (0.0075, 0.0045)}
 """[rad] RMS joint error, (hand-tuned defaults, tuned): README, "Tracking on the simulated rig"."""
 QUOTED = 0.5e-4  # [rad]
 
