@@ -9,10 +9,11 @@ Tolerances (justified by the rig, not tuned to pass):
   about 0.3 % of span, and the PID limit-cycles by a DAC step (15.7 mV) around the target, which
   moves the measured span by another ~0.3 %. 1 % is about 1.5 x those two together.
 - SETTLE = 8 s of sim time, from the span command tick at which the setpoint lands. The span
-  command is rate-limited to 20 %/s (1 s for a 20 % step); the joints then settle within ~2 s on
-  the sim (measured: 2.07 s for 40 -> 60 %). The first step also waits for the rig's start-up from
-  rest: measured 5.3-6.6 s to settle at 40 % when the setpoint lands in the first 0.3 s of sim time.
-  The test takes 1 s more than SETTLE: the settled window is 1 s long.
+  command is rate-limited to 20 %/s (0.6 s for the 12 % step); on the calibrated sim the span is
+  settled 0.84 s after the tick for 44 -> 56 %, and 1.52 s after it at 44 %, the first step, which
+  also waits for the rig's start-up from rest (measured by the end of the first 1 s settled window,
+  minus that window). SETTLE is the bound from before the calibration, when the first step took
+  5.3-6.6 s. The test takes 1 s more than SETTLE: the settled window is 1 s long.
 - 200 ms for the watchdog is the issue's figure (watchdog timeout 100 ms + a 50 Hz check + latency).
 """
 
