@@ -179,7 +179,7 @@ class JointModel:
         """The limits of travel (q_lo, q_hi) [rad]: the end stops, or the braid lock where it comes first.
 
         Raises:
-            ConfigError: the mounting stretches a muscle beyond its ``stretch_limit`` at mid-range.
+            ConfigError: the mounting stretches a muscle beyond its ``stretch_limit`` at the mounting angle.
         """
         p = self.params
         lock = self.pam.L0 * (1.0 + self.pam.stretch_limit)
