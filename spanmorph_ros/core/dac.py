@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from spanmorph_ros.core.config import ConfigError, build, param, read_ros_params
 
 __all__ = ["MAX_BITS", "VALVE_CENTRE", "Dac", "DacCodeError", "DacParams", "load_dac_params"]
@@ -109,6 +111,11 @@ class Dac:
     def quantise(self, volts: float) -> float:
         """The voltage [V] the DAC actually outputs for command ``volts`` (clip, then round)."""
         return self.volts(self.code(volts))
+
+    def quantise_array(self, volts: np.ndarray) -> np.ndarray:
+        """:meth:`quantise` of each of the finite commands ``volts`` [V] (one call for a whole run)."""
+        codes = np.clip(np.floor((volts - self._u_lo) / self._step + 0.5), 0, self.top)
+        return np.where(codes == self.top, self._u_hi, self._u_lo + codes * self._step)
 
     def encode(self, volts: float) -> tuple[float, int]:
         """``(volts clipped to [u_lo, u_hi] [V], its code)``: a consistent ValveCommand's two fields.

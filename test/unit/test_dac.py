@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -81,6 +82,13 @@ def test_quantisation_error_is_at_most_half_a_step_inside_the_span(span, u):
     clipped = min(max(u, lo), hi)
     assert lo <= q <= hi
     assert abs(q - clipped) <= dac.step / 2 + 1e-9
+
+
+@given(spans, st.lists(st.floats(0.0, 10.0), min_size=1, max_size=20))
+def test_quantise_array_equals_quantise_value_by_value(span, values):
+    lo, hi, bits = span
+    dac = Dac(DacParams(bits=bits, u_lo=lo, u_hi=hi))
+    assert dac.quantise_array(np.array(values)).tolist() == [dac.quantise(u) for u in values]
 
 
 @given(spans, st.data())

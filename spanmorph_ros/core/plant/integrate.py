@@ -1,6 +1,7 @@
 """Time integration of one joint's state ``[q, q', P_A, P_B, u_v]`` over a held valve command.
 
-Two steppers share one interface, ``advance(rhs, y, u_dac, dt, inv_tau) -> y`` (lists of floats):
+Three steppers share one interface, ``advance(y, u_dac, dt) -> y`` (lists of floats), each bound to
+one joint's model by :func:`make_stepper`:
 
 * :class:`Rosenbrock2` (default): the two-stage, second-order, L-stable Rosenbrock method ROS2
   (Verwer, Spee, Blom & Hundsdorfer 1999, gamma = 1 + 1/sqrt 2), used as a W-method: the matrix
@@ -12,6 +13,9 @@ Two steppers share one interface, ``advance(rhs, y, u_dac, dt, inv_tau) -> y`` (
 * :class:`RadauReference`: scipy ``solve_ivp(method="Radau")`` restarted on every held-command
   interval, at ``solver.rtol`` with absolute tolerances rtol * (1 rad, 1 rad/s, 1e5 Pa, 1 V).
   The accuracy reference for tests and the benchmark (0.5-3x real time for the rig).
+* ``compiled``: ROS2 as above, compiled with numba
+  (:class:`spanmorph_ros.core.plant.compiled.CompiledRosenbrock2`; the same equations, held equal
+  to the Python model by test_plant_compiled): for calibration and long offline runs.
 
 docs/plant.md records the measurements behind the choice: ROS2 at 1 ms stays below 0.05 deg RMS
 against Radau in every case measured; classic RK4 at 2 ms is more accurate while the joint slides
@@ -21,18 +25,19 @@ but goes 0.4 deg wrong, silently, while it is held with both muscles pressurised
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from spanmorph_ros.core.config import param
-from spanmorph_ros.core.plant.joint import JointRhs
+from spanmorph_ros.core.plant.joint import JointModel
 
 __all__ = ["METHODS", "IntegrationError", "PlantError", "RadauReference", "Rosenbrock2", "SolverParams",
            "Stepper", "explicit_rate_limit", "make_stepper"]
 
-METHODS = ("rosenbrock2", "radau")
+METHODS = ("rosenbrock2", "radau", "compiled")
 """Names of the steppers (``SolverParams.method``)."""
 
 _GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
@@ -51,8 +56,8 @@ class IntegrationError(PlantError):
 class SolverParams:
     """Integrator choice (YAML section ``plant.solver``)."""
 
-    method: str = param("rosenbrock2", "stepper: rosenbrock2 (fast, fixed step) or radau (reference)",
-                        choices=METHODS)
+    method: str = param("rosenbrock2", "stepper: rosenbrock2 (fixed step), compiled (rosenbrock2 "
+                        "compiled with numba, for calibration) or radau (reference)", choices=METHODS)
     step: float = param(0.001, "largest rosenbrock2 step; each interval is split into equal steps",
                         unit="s", lo=1e-6, hi=0.02)
     rtol: float = param(1e-9, "radau relative tolerance", lo=1e-13, hi=1e-2)
@@ -61,28 +66,54 @@ class SolverParams:
 class Stepper(Protocol):
     """Advances one joint's state over an interval with the valve command held."""
 
-    def advance(self, rhs: JointRhs, y: list[float], u_dac: float, dt: float, inv_tau: float
-                ) -> list[float]:
-        """Return the state after ``dt`` [s] from ``y`` under the DAC voltage ``u_dac`` [V].
+    def advance(self, y: list[float], u_dac: float, dt: float) -> list[float]:
+        """Return the state after ``dt`` [s] from ``y`` under the DAC voltage ``u_dac`` [V]."""
+        ...
 
-        ``inv_tau`` is 1/tau_v [1/s] of the joint's spool.
-        """
+    def run(self, y: list[float], u_dac: np.ndarray, dt: float, supply: np.ndarray) -> np.ndarray:
+        """States (n, 5) at the end of n periods of ``dt`` [s] from ``y``: period i holds ``u_dac[i]``
+        [V] from the supply ``supply[i]`` [Pa gauge]. Rows after the first non-finite one are NaN."""
         ...
 
 
-class Rosenbrock2:
-    """ROS2 W-method with fixed steps of at most ``h_max`` [s] (see module doc)."""
+class _PythonStepper(ABC):
+    """:meth:`Stepper.run` as a loop over :meth:`Stepper.advance` (the Python steppers)."""
 
-    def __init__(self, h_max: float) -> None:
-        self.h_max = h_max
+    def __init__(self, model: JointModel) -> None:
+        self._model = model
+        self._rhs = model.rhs
 
-    def advance(self, rhs: JointRhs, y: list[float], u_dac: float, dt: float, inv_tau: float
-                ) -> list[float]:
+    @abstractmethod
+    def advance(self, y: list[float], u_dac: float, dt: float) -> list[float]:
         """See :class:`Stepper`."""
+
+    def run(self, y: list[float], u_dac: np.ndarray, dt: float, supply: np.ndarray) -> np.ndarray:
+        """See :class:`Stepper`."""
+        out = np.full((len(u_dac), 5), np.nan)
+        for i, (u, p_s) in enumerate(zip(u_dac.tolist(), supply.tolist(), strict=True)):
+            self._model.set_supply(p_s)
+            y = self.advance(y, u, dt)
+            out[i] = y
+            if not all(map(math.isfinite, y)):
+                break
+        return out
+
+
+class Rosenbrock2(_PythonStepper):
+    """ROS2 W-method on ``model`` with fixed steps of at most ``h_max`` [s] (see module doc)."""
+
+    def __init__(self, model: JointModel, h_max: float) -> None:
+        super().__init__(model)
+        self.h_max = h_max
+        self._inv_tau = 1.0 / model.params.valve.tau
+
+    def advance(self, y: list[float], u_dac: float, dt: float) -> list[float]:
+        """See :class:`Stepper`."""
+        rhs = self._rhs
         n = max(1, math.ceil(dt / self.h_max - 1e-9))
         h = dt / n
         gh = _GAMMA * h
-        w_spool = 1.0 / (1.0 + gh * inv_tau)
+        w_spool = 1.0 / (1.0 + gh * self._inv_tau)
         q, qd, pa, pb, uv = y
         for _ in range(n):
             f0, f1, f2, f3, f4, jqq, jqd = rhs(q, qd, pa, pb, uv, u_dac)
@@ -105,19 +136,21 @@ class Rosenbrock2:
         return [q, qd, pa, pb, uv]
 
 
-class RadauReference:
+class RadauReference(_PythonStepper):
     """scipy Radau IIA (order 5) restarted per interval: the accuracy reference (slow)."""
 
-    def __init__(self, rtol: float) -> None:
+    def __init__(self, model: JointModel, rtol: float) -> None:
         from scipy.integrate import solve_ivp  # 0.5 s to import: only when the reference is used
 
+        super().__init__(model)
         self._solve_ivp = solve_ivp
         self.rtol = rtol
         self.atol = [rtol * s for s in _ATOL_SCALE]
 
-    def advance(self, rhs: JointRhs, y: list[float], u_dac: float, dt: float, inv_tau: float
-                ) -> list[float]:
+    def advance(self, y: list[float], u_dac: float, dt: float) -> list[float]:
         """See :class:`Stepper`."""
+        rhs = self._rhs
+
         def fun(_t: float, x: np.ndarray) -> list[float]:
             q, qd, pa, pb, uv = x.tolist()
             return list(rhs(q, qd, pa, pb, uv, u_dac)[:5])
@@ -128,11 +161,19 @@ class RadauReference:
         return sol.y[:, -1].tolist()
 
 
-def make_stepper(params: SolverParams) -> Stepper:
-    """The stepper named by ``params.method``."""
+def make_stepper(params: SolverParams, model: JointModel) -> Stepper:
+    """The stepper named by ``params.method``, bound to the joint ``model``.
+
+    Raises:
+        ConfigError: ``compiled`` with a flow model other than iso6358 (key ``valve.flow_model``).
+    """
     if params.method == "radau":
-        return RadauReference(params.rtol)
-    return Rosenbrock2(params.step)
+        return RadauReference(model, params.rtol)
+    if params.method == "compiled":
+        from spanmorph_ros.core.plant.compiled import CompiledRosenbrock2  # imports numba (0.4 s)
+
+        return CompiledRosenbrock2(model, params.step)
+    return Rosenbrock2(model, params.step)
 
 
 def explicit_rate_limit(h: float) -> float:

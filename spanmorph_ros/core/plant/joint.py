@@ -237,6 +237,11 @@ class JointModel:
         v_min = min(self.muscle.volume(L) for L in lengths) + min(line.dead_volume_a, line.dead_volume_b)
         return gas.alpha_in * gas.R * gas.T_supply * c_path * slope / v_min
 
+    @property
+    def supply(self) -> float:
+        """The absolute pressure [Pa] the valve feeds from now."""
+        return self._supply[0]
+
     def set_supply(self, supply_gauge: float) -> None:
         """Set the supply pressure [Pa gauge] the valve feeds from, from the next evaluation on."""
         self._supply[0] = self.gas.p_atm + supply_gauge

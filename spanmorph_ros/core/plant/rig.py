@@ -43,7 +43,7 @@ from spanmorph_ros.core.plant.integrate import (
 from spanmorph_ros.core.plant.joint import ElbowParams, JointModel, JointParams
 from spanmorph_ros.core.plant.pam import PamTypes
 from spanmorph_ros.core.plant.sensors import SensorParams, SimulatedSensors
-from spanmorph_ros.core.plant.valve import InvalidCommand, check_command
+from spanmorph_ros.core.plant.valve import U_MAX, U_MIN, InvalidCommand, check_command
 
 __all__ = ["IntegrationError", "InvalidCommand", "JointTruth", "PlantError", "PlantModelParams",
            "PlantParams", "PressureLimitError", "BoardSample", "RippleParams", "Rig", "RigState",
@@ -128,7 +128,7 @@ class PlantModelParams:
                 model = JointModel(name, joint, pam, self.gas, self.supply_pressure)
             except ConfigError as exc:
                 raise ConfigError(f"{name}.{exc.key}", exc.problem) from None
-            if self.solver.method == "rosenbrock2":
+            if self.solver.method != "radau":
                 self._check_explicit_rates(name, model)
 
     def check_supply(self, joints: Sequence[str] = ACTIVE_JOINTS) -> None:
@@ -297,8 +297,7 @@ class Rig:
             joint = getattr(params, name)
             self._models.append(JointModel(name, joint, params.pam.get(joint.pam_type), params.gas,
                                            params.supply_pressure))
-        self._stepper = make_stepper(params.solver)
-        self._inv_tau = [1.0 / m.params.valve.tau for m in self._models]
+        self._steppers = [make_stepper(params.solver, m) for m in self._models]
         self._p_atm = params.gas.p_atm
         self._p_limit = [m.pam.p_max * (1.0 + params.pressure_margin) for m in self._models]
         self.dac = Dac(params.dac)
@@ -384,47 +383,56 @@ class Rig:
             pressure_counts=self._sensors.pressure_counts([p - p_atm for y in self._y for p in (y[2], y[3])]),
             applied_v=tuple(self._u_dac), rejected=rejected)
 
-    def run(self, commands: Commands, dt: float, duration: float | None = None) -> Trajectory:
+    def run(self, commands: Commands, dt: float, duration: float | None = None, *, sensors: bool = True
+            ) -> Trajectory:
         """Simulate from the current state with a zero-order-held command, faster than real time.
 
         ``commands`` is either u(t) -> one voltage per joint, evaluated at the start of each
         period t_k = t0 + k dt (``duration`` [s] required, a whole number of periods), or an
         (n, joints) array of voltages, one row per period. Unlike :meth:`step`, an invalid command
-        raises :class:`InvalidCommand` (offline inputs are programming errors).
+        raises :class:`InvalidCommand` (offline inputs are programming errors). ``sensors=False``
+        skips the sensor model (no noise is drawn; ``pot_counts`` and ``pressure_counts`` are empty
+        (n, 0) arrays): the physics alone, as a fit needs it.
         """
         _check_dt(dt)
-        n, source = self._command_source(commands, dt, duration)
-        nj = len(self.joint_names)
-        out_t, theta, qdot, cmd, spool, pres, pot, pcounts = ([] for _ in range(8))
+        volts = self._quantised_commands(commands, dt, duration)
+        n, nj, p_atm = volts.shape[0], len(self.joint_names), self._p_atm
+        supply, times = np.empty(n), np.empty(n)
         for k in range(n):
-            for i, u in enumerate(self._check_arity(tuple(source(k)))):
-                self._set_command(i, u)
-            self._advance(dt)
-            sample = self.read()
-            out_t.append(self.t)
-            theta.append([m.theta_c + y[0] for m, y in zip(self._models, self._y, strict=True)])
-            qdot.append([y[1] for y in self._y])
-            spool.append([y[4] for y in self._y])
-            pres.append([p - self._p_atm for y in self._y for p in (y[2], y[3])])
-            cmd.append(list(self._u_dac))
-            pot.append(sample.pot_counts)
-            pcounts.append(sample.pressure_counts)
-        shape_j, shape_m = (n, nj), (n, 2 * nj)
+            supply[k] = self._next_supply(dt)
+            self.t += dt
+            times[k] = self.t
+        states = np.stack([stepper.run(y, volts[:, i], dt, supply) for i, (stepper, y)
+                           in enumerate(zip(self._steppers, self._y, strict=True))], axis=1)  # (n, nj, 5)
+        limits = np.array(self._p_limit)[:, None]
+        bad = ~np.isfinite(states).all(axis=(1, 2)) | (states[:, :, 2:4] - p_atm > limits).any(axis=(1, 2))
+        last = int(np.argmax(bad)) if bad.any() else n - 1
+        self.t = float(times[last])
+        self._y = states[last].tolist()
+        self._set_supply(float(supply[last]))
+        self._check_state()
+        theta = states[:, :, 0] + np.array([m.theta_c for m in self._models])
+        pressure = states[:, :, 2:4].reshape(n, 2 * nj) - p_atm
+        pot, counts = [], []
+        for angles, gauges in zip(theta.tolist(), pressure.tolist(), strict=True) if sensors else ():
+            pot.append(self._sensors.pot_counts(angles))  # the order read() draws in
+            counts.append(self._sensors.pressure_counts(gauges))
         return Trajectory(
-            joints=self.joint_names, muscles=self.muscle_names, t=np.array(out_t),
-            theta=np.array(theta).reshape(shape_j), qdot=np.array(qdot).reshape(shape_j),
-            command_v=np.array(cmd).reshape(shape_j), spool_v=np.array(spool).reshape(shape_j),
-            pressure=np.array(pres).reshape(shape_m), pot_counts=np.array(pot, dtype=int).reshape(shape_j),
-            pressure_counts=np.array(pcounts, dtype=int).reshape(shape_m))
+            joints=self.joint_names, muscles=self.muscle_names, t=times, theta=theta,
+            qdot=states[:, :, 1].copy(), command_v=volts, spool_v=states[:, :, 4].copy(), pressure=pressure,
+            pot_counts=np.array(pot, dtype=int).reshape(n, nj if sensors else 0),
+            pressure_counts=np.array(counts, dtype=int).reshape(n, 2 * nj if sensors else 0))
 
-    def _command_source(self, commands: Commands, dt: float, duration: float | None
-                        ) -> tuple[int, Callable[[int], Sequence[float]]]:
-        """The number of control periods of :meth:`run` and period k -> one command per joint [V].
+    def _quantised_commands(self, commands: Commands, dt: float, duration: float | None) -> np.ndarray:
+        """The DAC outputs (n, joints) [V] of :meth:`run`'s periods; the last becomes the held command.
 
         Raises:
             ValueError: ``duration`` [s] is missing or not a positive multiple of ``dt`` [s] (for a
                 function of time), or the array is not (n, joints).
+            TypeError: u(t) does not give one command per joint.
+            InvalidCommand: a command is NaN, infinite or outside 0-10 V.
         """
+        nj = len(self.joint_names)
         if callable(commands):
             if duration is None:
                 raise ValueError("duration is required when commands is a function of time")
@@ -432,13 +440,21 @@ class Rig:
             if n < 1 or abs(n * dt - duration) > 1e-9 * max(1.0, duration):
                 raise ValueError(f"duration {duration!r} s is not a positive multiple of dt {dt!r} s")
             t0 = self.t
-            return n, lambda k: commands(t0 + k * dt)
-        rows = np.asarray(commands, dtype=float)
-        if rows.ndim == 1 and len(self.joint_names) == 1:
-            rows = rows[:, None]
-        if rows.ndim != 2 or rows.shape[1] != len(self.joint_names):
-            raise ValueError(f"commands must have shape (n, {len(self.joint_names)}), got {rows.shape}")
-        return rows.shape[0], rows.tolist().__getitem__
+            rows = np.array([self._check_arity(tuple(commands(t0 + k * dt))) for k in range(n)], dtype=float)
+        else:
+            rows = np.asarray(commands, dtype=float)
+            if rows.ndim == 1 and nj == 1:
+                rows = rows[:, None]
+            if rows.ndim != 2 or rows.shape[1] != nj or rows.shape[0] < 1:
+                raise ValueError(f"commands must have shape (n >= 1, {nj}), got {rows.shape}")
+        for i, name in enumerate(self.joint_names):
+            refused = ~((rows[:, i] >= U_MIN) & (rows[:, i] <= U_MAX))  # also NaN
+            if refused.any():
+                check_command(float(rows[np.argmax(refused), i]), name)  # raises InvalidCommand
+        volts = self.dac.quantise_array(rows)
+        self._command = rows[-1].tolist()
+        self._u_dac = volts[-1].tolist()
+        return volts
 
     @property
     def state(self) -> RigState:
@@ -478,13 +494,21 @@ class Rig:
         for m in self._models:
             m.set_supply(supply_gauge)
 
-    def _advance(self, dt: float) -> None:
+    def _next_supply(self, dt: float) -> float:
+        """The supply [Pa gauge] of the next ``dt`` [s]: the nominal one, drooped by the ripple."""
         if self.params.supply_ripple.std:
-            self._set_supply(self.params.supply_pressure * max(0.0, 1.0 - abs(self._ripple.advance(dt))))
-        advance = self._stepper.advance
-        self._y = [advance(m.rhs, y, u, dt, inv_tau) for m, y, u, inv_tau
-                   in zip(self._models, self._y, self._u_dac, self._inv_tau, strict=True)]
+            return self.params.supply_pressure * max(0.0, 1.0 - abs(self._ripple.advance(dt)))
+        return self.params.supply_pressure
+
+    def _advance(self, dt: float) -> None:
+        self._set_supply(self._next_supply(dt))
+        self._y = [stepper.advance(y, u, dt) for stepper, y, u
+                   in zip(self._steppers, self._y, self._u_dac, strict=True)]
         self.t += dt
+        self._check_state()
+
+    def _check_state(self) -> None:
+        """Raise if the state now left the model's domain (non-finite, or a pressure above its limit)."""
         for m, y, limit in zip(self._models, self._y, self._p_limit, strict=True):
             if not all(map(math.isfinite, y)):
                 raise IntegrationError(f"t={self.t:.4f} s: {m.name} state became non-finite: {y}")
