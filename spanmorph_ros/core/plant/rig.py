@@ -383,8 +383,8 @@ class Rig:
             pressure_counts=self._sensors.pressure_counts([p - p_atm for y in self._y for p in (y[2], y[3])]),
             applied_v=tuple(self._u_dac), rejected=rejected)
 
-    def run(self, commands: Commands, dt: float, duration: float | None = None, *, sensors: bool = True
-            ) -> Trajectory:
+    def run(self, commands: Commands, dt: float, duration: float | None = None, *, sensors: bool = True,
+            supply: np.ndarray | None = None) -> Trajectory:
         """Simulate from the current state with a zero-order-held command, faster than real time.
 
         ``commands`` is either u(t) -> one voltage per joint, evaluated at the start of each
@@ -392,14 +392,20 @@ class Rig:
         (n, joints) array of voltages, one row per period. Unlike :meth:`step`, an invalid command
         raises :class:`InvalidCommand` (offline inputs are programming errors). ``sensors=False``
         skips the sensor model (no noise is drawn; ``pot_counts`` and ``pressure_counts`` are empty
-        (n, 0) arrays): the physics alone, as a fit needs it.
+        (n, 0) arrays): the physics alone, as a fit needs it. ``supply`` gives the supply [Pa gauge]
+        of each period instead of the nominal one and its ripple (a recorded or fitted supply).
         """
         _check_dt(dt)
         volts = self._quantised_commands(commands, dt, duration)
         n, nj, p_atm = volts.shape[0], len(self.joint_names), self._p_atm
-        supply, times = np.empty(n), np.empty(n)
+        given = supply is not None
+        if given and np.shape(supply) != (n,):
+            raise ValueError(f"supply must have one value per period, shape ({n},), got {np.shape(supply)}")
+        supply = np.array(supply, dtype=float) if given else np.empty(n)
+        times = np.empty(n)
         for k in range(n):
-            supply[k] = self._next_supply(dt)
+            if not given:
+                supply[k] = self._next_supply(dt)
             self.t += dt
             times[k] = self.t
         states = np.stack([stepper.run(y, volts[:, i], dt, supply) for i, (stepper, y)
