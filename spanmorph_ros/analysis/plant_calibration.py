@@ -31,11 +31,11 @@ from spanmorph_ros.core.joints import ACTIVE_JOINTS, muscle_names
 from spanmorph_ros.core.plant.rig import PlantError, PlantParams, Rig
 from spanmorph_ros.recording.errors import UnknownTopicError
 from spanmorph_ros.recording.reader import Bag
-from spanmorph_ros.ros.topics import JOINTS_STATE, RIG_PRESSURE, VALVE_COMMAND
+from spanmorph_ros.ros.topics import JOINTS_STATE, RIG_PRESSURE, RIG_SUPPLY, VALVE_COMMAND
 
 __all__ = ["CORRELATED", "DEFAULT_PARAMETERS", "PARAMETERS", "FitError", "FitOptions", "FitParameter",
            "FitResult", "PlantRecording", "apply", "check_recording", "fit_plant", "joints_of", "parameters",
-           "read_plant_bag", "simulate", "value_of"]
+           "read_plant_bag", "simulate", "unit_of", "value_of"]
 
 MAX_DROOP = 0.2
 """Largest fitted supply droop, a fraction of the nominal supply (as plant.supply_ripple allows)."""
@@ -50,7 +50,8 @@ class FitError(ValueError):
 @dataclass(frozen=True, eq=False)
 class PlantRecording:
     """A bag on a uniform grid: period k holds ``volts[k]`` [V]; the angles [rad] and gauge pressures
-    [Pa] are at its end, ``t[k]`` [s] from the start (NaN pressures: not in the bag)."""
+    [Pa] are at its end, ``t[k]`` [s] from the start (NaN pressures: not in the bag); ``supply`` the
+    gauge supply [Pa] of each period where the bag has /rig/supply."""
 
     joints: tuple[str, ...]
     t: np.ndarray
@@ -59,6 +60,7 @@ class PlantRecording:
     pressure: np.ndarray
     dt: float
     source: str
+    supply: np.ndarray | None = None
 
     @property
     def has_pressure(self) -> bool:
@@ -73,7 +75,7 @@ def _stamp(msg: Any) -> int:
 
 def read_plant_bag(path: str | Path, joints: Sequence[str], dt: float = 0.01, p_atm: float = 101325.0
                    ) -> PlantRecording:
-    """Read the valve commands, joint angles and (if recorded) muscle pressures of ``joints``.
+    """Read the valve commands, joint angles and (if recorded) muscle and supply pressures of ``joints``.
 
     Times are the header stamps; the command in effect at the start of each ``dt`` [s] period is held
     over it, angles and pressures are interpolated at its end. ``p_atm`` [Pa] turns the recorded
@@ -87,7 +89,8 @@ def read_plant_bag(path: str | Path, joints: Sequence[str], dt: float = 0.01, p_
     commands = {VALVE_COMMAND.format(joint=j): j for j in joints}
     muscles = muscle_names(tuple(joints))
     pressures = {RIG_PRESSURE.format(muscle=m): m for m in muscles}
-    series: dict[str, tuple[list[int], list[float]]] = {n: ([], []) for n in (*joints, *muscles)}
+    series: dict[str, tuple[list[int], list[float]]] = {n: ([], []) for n in (*joints, *muscles, "supply")}
+    pressures[RIG_SUPPLY] = "supply"
     cmd: dict[str, tuple[list[int], list[float]]] = {j: ([], []) for j in joints}
     with Bag(path) as bag:
         bag.check_topics([*commands, JOINTS_STATE])
@@ -128,8 +131,10 @@ def read_plant_bag(path: str | Path, joints: Sequence[str], dt: float = 0.01, p_
     volts = np.stack([vc[np.searchsorted(tc, starts, side="right") - 1] for tc, vc
                       in (arrays[j] for j in joints)], axis=1)
     theta = np.stack([at_ends(*series[j]) for j in joints], axis=1)
-    pressure = np.stack([at_ends(*series[m]) if series[m][1] else np.full(n, np.nan) for m in muscles], axis=1)
-    return PlantRecording(tuple(joints), (ends - t0) * 1e-9, volts, theta, pressure, dt, source)
+    pressure = np.stack([at_ends(*series[m]) if series[m][1] else np.full(n, np.nan) for m in muscles],
+                        axis=1)
+    supply = at_ends(*series["supply"]) if series["supply"][1] else None
+    return PlantRecording(tuple(joints), (ends - t0) * 1e-9, volts, theta, pressure, dt, source, supply)
 
 
 @dataclass(frozen=True)
@@ -143,18 +148,17 @@ class FitParameter:
     kind: str
     lo: float
     hi: float
-    unit: str = ""
     scale: float = 1.0
     """Typical size of x, for the optimiser's scaling."""
 
 
-_TEMPLATES: dict[str, tuple[tuple[str, ...], str, float, float, str, float]] = {
-    "radius": (("{j}.radius",), "scale", 0.5, 2.0, "", 1.0),
-    "stretch_stiffness": (("pam.{t}.stretch_stiffness",), "value", 0.0, 2.0e4, "N", 1000.0),
-    "line_cda": (("{j}.line.cda_a", "{j}.line.cda_b"), "scale", 0.25, 4.0, "", 1.0),
-    "exhaust_cda": (("{j}.valve.exhaust_cda",), "scale", 0.25, 4.0, "", 1.0),
-    "L0": (("pam.{t}.L0",), "scale", 0.9, 1.1, "", 0.05),
-    "pretension": (("{j}.mounted_lengths.0", "{j}.mounted_lengths.1"), "offset", -0.01, 0.01, "m", 0.002),
+_TEMPLATES: dict[str, tuple[tuple[str, ...], str, float, float, float]] = {
+    "radius": (("{j}.radius",), "scale", 0.5, 2.0, 1.0),
+    "stretch_stiffness": (("pam.{t}.stretch_stiffness",), "value", 0.0, 2.0e4, 1000.0),
+    "line_cda": (("{j}.line.cda_a", "{j}.line.cda_b"), "scale", 0.25, 4.0, 1.0),
+    "exhaust_cda": (("{j}.valve.exhaust_cda",), "scale", 0.25, 4.0, 1.0),
+    "L0": (("pam.{t}.L0",), "scale", 0.9, 1.1, 0.05),
+    "pretension": (("{j}.mounted_lengths.0", "{j}.mounted_lengths.1"), "offset", -0.01, 0.01, 0.002),
 }
 PARAMETERS = tuple(_TEMPLATES)
 """The names ``--params`` takes: per joint (its muscle type's for stretch_stiffness and L0)."""
@@ -175,12 +179,12 @@ def parameters(names: Sequence[str], joints: Sequence[str], params: PlantParams)
         raise FitError(f"unknown parameter {', '.join(unknown)}; allowed {', '.join(PARAMETERS)}")
     out: dict[str, FitParameter] = {}
     for name in names:
-        templates, kind, lo, hi, unit, scale = _TEMPLATES[name]
+        templates, kind, lo, hi, scale = _TEMPLATES[name]
         for j in joints:
             t = getattr(params, j).pam_type
             keys = tuple(k.format(j=j, t=t) for k in templates)
             label = f"pam.{t}.{name}" if "{t}" in templates[0] else f"{j}.{name}"
-            out.setdefault(label, FitParameter(label, keys, kind, lo, hi, unit, scale))
+            out.setdefault(label, FitParameter(label, keys, kind, lo, hi, scale))
     return list(out.values())
 
 
@@ -222,7 +226,7 @@ def _start(p: FitParameter, flat: dict[str, Any]) -> float:
     return {"offset": 0.0, "scale": 1.0}.get(p.kind, _get(flat, p.keys[0]))
 
 
-def apply(params: PlantParams, fitted: Sequence[FitParameter], x: Sequence[float],
+def apply(params: PlantParams, fitted: Sequence[FitParameter], x: Sequence[float] | np.ndarray,
           base: dict[str, Any] | None = None) -> PlantParams:
     """``params`` with each fitted parameter set to its x (see :class:`FitParameter`).
 
@@ -244,17 +248,19 @@ def value_of(p: FitParameter, x: float, flat: dict[str, Any]) -> float:
     return {"offset": start + x, "scale": start * x}.get(p.kind, x)
 
 
-def simulate(params: PlantParams, recording: PlantRecording, droop: np.ndarray | None = None
+def simulate(params: PlantParams, recording: PlantRecording, supply: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray]:
     """Angles (n, joints) [rad] and gauge pressures (n, muscles) [Pa] of the twin ``params`` under the
-    recording's commands, from the twin's rest state, without sensors. The supply is the nominal one
-    times (1 - ``droop``) (one fraction per period; none: no droop).
+    recording's commands, from the twin's rest state, without sensors. ``supply`` [Pa gauge] per
+    period; none: the recorded one, else the nominal ``params.supply_pressure`` throughout.
 
     Raises:
         PlantError: the run left the model's domain.
     """
     fast = dataclasses.replace(params, solver=dataclasses.replace(params.solver, method="compiled"))
-    supply = params.supply_pressure * (1.0 - (np.zeros(len(recording.t)) if droop is None else droop))
+    if supply is None:
+        supply = (recording.supply if recording.supply is not None
+                  else np.full(len(recording.t), params.supply_pressure))
     traj = Rig(fast, joints=recording.joints).run(recording.volts, recording.dt, sensors=False, supply=supply)
     return traj.theta, traj.pressure
 
@@ -272,9 +278,10 @@ class FitOptions:
     max_evaluations: int = 400
     """Largest number of simulations."""
     droop_spacing: float = 5.0
-    """Spacing [s] of the knots of the fitted supply droop (0: the nominal supply throughout). The
-    regulator's droop under varying flow (plant.supply_ripple) is not in a bag; a piecewise-linear
-    droop of 0-20 % is fitted beside the parameters, as a nuisance signal."""
+    """Spacing [s] of the knots of the fitted supply droop, for a bag without /rig/supply (0: the
+    nominal supply throughout). The regulator's droop under varying flow (plant.supply_ripple) then
+    is not in the bag; a piecewise-linear droop of 0-20 % is fitted beside the parameters, as a
+    nuisance signal."""
 
 
 @dataclass
@@ -312,7 +319,7 @@ class FitResult:
     def report(self) -> dict[str, Any]:
         """The JSON report."""
         return {
-            "parameters": [{"name": p.name, "unit": p.unit or _unit(p), "start": s, "fitted": f,
+            "parameters": [{"name": p.name, "unit": unit_of(p), "start": s, "fitted": f,
                             "ci95": None if math.isnan(c) else c}
                            for p, s, f, c in zip(self.parameters, self.start, self.fitted, self.ci95,
                                                  strict=True)],
@@ -328,7 +335,8 @@ class FitResult:
 _UNITS = {"radius": "m", "cda": "m^2", "L0": "m", "mounted_lengths": "m", "stretch_stiffness": "N"}
 
 
-def _unit(p: FitParameter) -> str:
+def unit_of(p: FitParameter) -> str:
+    """The SI unit of the parameter's values."""
     return next((u for k, u in _UNITS.items() if k in p.keys[0]), "")
 
 
@@ -354,10 +362,6 @@ def check_recording(recording: PlantRecording, params: PlantParams, options: Fit
                        f"angles; need at least {options.settle + 200 * recording.dt:g} s "
                        f"({options.settle:g} s settle + 200 periods)")
     for i, j in enumerate(recording.joints):
-        travel = math.degrees(float(np.ptp(recording.theta[keep, i])))
-        if travel < 0.5:
-            raise FitError(f"{recording.source}: joint {j} does not move ({travel:.2f} deg over the bag): "
-                           "nothing to fit")
         valve = getattr(params, j).valve
         band = valve.s_sat * valve.u_half_span
         inside = np.abs(recording.volts[keep, i] - valve.u_centre) < band
@@ -365,6 +369,10 @@ def check_recording(recording: PlantRecording, params: PlantParams, options: Fit
             raise FitError(f"{recording.source}: joint {j}'s valve is saturated throughout (only "
                            f"{inside.mean():.0%} of the commands inside {valve.u_centre - band:g}-"
                            f"{valve.u_centre + band:g} V): nothing to fit")
+        travel = math.degrees(float(np.ptp(recording.theta[keep, i])))
+        if travel < 0.5:
+            raise FitError(f"{recording.source}: joint {j} does not move ({travel:.2f} deg over the bag): "
+                           "nothing to fit")
     return keep
 
 
@@ -391,7 +399,7 @@ def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[st
     x0 = np.clip([_start(p, flat) for p in fitted], [b[0] for b in bounds], [b[1] for b in bounds])
     k = len(fitted)
     knots = (np.linspace(0.0, recording.t[-1], max(2, round(recording.t[-1] / options.droop_spacing) + 1))
-             if options.droop_spacing > 0 else np.empty(0))
+             if options.droop_spacing > 0 and recording.supply is None else np.empty(0))
     lo = [b[0] for b in bounds] + [0.0] * len(knots)
     hi = [b[1] for b in bounds] + [MAX_DROOP] * len(knots)
     x0 = np.concatenate([x0, np.zeros(len(knots))])
@@ -400,14 +408,17 @@ def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[st
     evaluations = 0
     size = int(keep.sum()) * (len(recording.joints) * (3 if use_p else 1))
 
-    def droop(x: np.ndarray) -> np.ndarray | None:
-        return np.interp(recording.t, knots, x[k:]) if len(knots) else None
+    def supply(x: np.ndarray) -> np.ndarray | None:
+        """The fitted supply [Pa gauge] (none: the recorded or nominal one)."""
+        if not len(knots):
+            return None
+        return params.supply_pressure * (1.0 - np.interp(recording.t, knots, x[k:]))
 
     def residuals(x: np.ndarray) -> np.ndarray:
         nonlocal evaluations
         evaluations += 1
         try:
-            theta, pressure = simulate(apply(params, fitted, x[:k], flat), recording, droop(x))
+            theta, pressure = simulate(apply(params, fitted, x[:k], flat), recording, supply(x))
         except (ConfigError, PlantError):
             return np.full(size, 1e3)  # outside the model's domain: far from any fit
         parts = [((theta[keep] - recording.theta[keep]) / options.angle_scale).ravel()]
@@ -430,14 +441,15 @@ def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[st
     interrupted = False
     jac = None
     try:
-        sol = least_squares(residuals, x0, bounds=(lo, hi), x_scale=[p.scale for p in fitted] + [0.01] * len(knots),
-                            diff_step=1e-4, max_nfev=options.max_evaluations, method="trf")
+        sol = least_squares(residuals, x0, bounds=(lo, hi), diff_step=1e-4, method="trf",
+                            x_scale=[p.scale for p in fitted] + [0.01] * len(knots),
+                            max_nfev=options.max_evaluations)
         x, jac = sol.x, sol.jac
         cost = float(sol.cost)
     except KeyboardInterrupt:
         interrupted, x, cost = True, best["x"], best["cost"]
     calibrated = apply(params, fitted, x[:k], flat)
-    after = simulate(calibrated, recording, droop(x))
+    after = simulate(calibrated, recording, supply(x))
     m, nx = size, len(x)
     ci = [math.nan] * k
     corr = np.full((k, k), np.nan)
@@ -451,8 +463,9 @@ def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[st
         except np.linalg.LinAlgError:
             pass
     return FitResult(
-        parameters=fitted, start=[value_of(p, x0i, flat) for p, x0i in zip(fitted, x0[:k], strict=True)],
-        fitted=[value_of(p, xi, flat) for p, xi in zip(fitted, x[:k], strict=True)], ci95=ci, correlation=corr,
+        parameters=fitted, start=[value_of(p, xi, flat) for p, xi in zip(fitted, x0[:k], strict=True)],
+        fitted=[value_of(p, xi, flat) for p, xi in zip(fitted, x[:k], strict=True)], ci95=ci,
+        correlation=corr,
         rms_before=_rms(recording, *before, keep), rms_after=_rms(recording, *after, keep), params=calibrated,
         evaluations=evaluations, wall=time.perf_counter() - began, interrupted=interrupted,
         droop=(knots, x[k:].copy()), simulated_before=before, simulated_after=after)

@@ -90,6 +90,9 @@ class AdcSample:
     """Pressure-transducer counts, index-aligned with :attr:`Backend.muscles`."""
     applied_v: tuple[float, ...]
     """Voltage output to each valve during the sample period (the DAC output of its code) [V]."""
+    supply_pa: float | None = None
+    """Absolute supply pressure the valves fed from during the period [Pa], where the backend knows it
+    (the simulated rig; the board has no supply transducer)."""
 
 
 class UnknownValveError(KeyError):

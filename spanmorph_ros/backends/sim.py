@@ -54,6 +54,10 @@ class SimBackend(HostTimedBackend):
         self._cost_max = 0.0
         self._steps = 0
 
+    @property
+    def _p_atm(self) -> float:
+        return self.rig.params.gas.p_atm
+
     def start(self, notify: Callable[[], None]) -> None:
         """Ready the simulation; ``notify`` is called when a plant fault latches."""
         self._notify = notify
@@ -77,7 +81,7 @@ class SimBackend(HostTimedBackend):
         self._seq += 1
         self._queue.append(AdcSample(seq=self._seq, time_us=self._seq * self.period_ns // 1000,
                                   pot_counts=raw.pot_counts, pressure_counts=raw.pressure_counts,
-                                  applied_v=raw.applied_v))
+                                  applied_v=raw.applied_v, supply_pa=self.rig.supply + self._p_atm))
 
     def poll(self) -> list[AdcSample]:
         """The samples of the ticks since the last call."""

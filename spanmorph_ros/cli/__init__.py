@@ -36,6 +36,7 @@ SUBCOMMANDS: dict[str, str] = {
     "mcu-emulator": "emulate the rig's microcontroller on a pseudo-terminal, the simulated rig behind it",
     "sysid": "frequency-response system identification (sweep, Bode, band models)",
     "tune": "PID gains for joint_pid from an identified model (IMC, SIMC)",
+    "calibrate": "calibrate the twin from a bag of the rig (calibrate plant)",
 }
 
 

@@ -1,4 +1,4 @@
-"""valve_driver: /valve/<joint>/command in; /rig/raw, /rig/pressure/<muscle> (and /clock) out.
+"""valve_driver: /valve/<joint>/command in; /rig/raw, /rig/pressure/<muscle>, /rig/supply (and /clock) out.
 
 The node adapts a backend (:mod:`spanmorph_ros.backends`; parameter ``backend``, read-only) to
 ROS. Every valid ValveCommand is held until the next one, and the valve gets exactly its
@@ -11,7 +11,9 @@ names).
 Every sample becomes one spanmorph_msgs/RawSample on /rig/raw (ADC counts, ``mcu_time_us`` the
 device clock, ``seq`` its sample counter) and one sensor_msgs/FluidPressure per muscle on
 /rig/pressure/<muscle> (absolute Pa, decoded from the counts with ``calibration.pressure.*`` as
-the hardware's readings would be; variance 0, unknown).
+the hardware's readings would be; variance 0, unknown). A backend that knows the supply pressure
+(the simulated rig: its nominal supply and ripple; the board has no supply transducer) also gives
+/rig/supply (sensor_msgs/FluidPressure, absolute Pa), which ``spanmorph calibrate plant`` replays.
 
 Timing with the sim backend: by default a steady-clock timer steps the plant every sample period
 (real time) and samples are stamped with the node clock. With ``sim.publish_clock`` the node is
@@ -82,7 +84,7 @@ from spanmorph_ros.ros.convert import ns_stamp, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_choice
 from spanmorph_ros.ros.runner import run
-from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, RIG_PRESSURE, RIG_RAW, VALVE_COMMAND
+from spanmorph_ros.ros.topics import CLOCK, PUBLISH_DEPTH, RIG_PRESSURE, RIG_RAW, RIG_SUPPLY, VALVE_COMMAND
 
 __all__ = ["END_CLOCK_PERIOD", "HANDSHAKE_PERIOD", "NODE_CLASS", "REFRESH_PERIOD", "SLOW_FRACTION", "U32",
            "VALVE_STATES", "ClockParams", "DriverParams", "ValveDriver", "exit_code", "main"]
@@ -182,6 +184,7 @@ class ValveDriver(Node):
         self._pressure_pubs = [
             self.create_publisher(FluidPressure, RIG_PRESSURE.format(muscle=m), PUBLISH_DEPTH)
             for m in self.backend.muscles]
+        self._supply_pub = self.create_publisher(FluidPressure, RIG_SUPPLY, PUBLISH_DEPTH)
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK, PUBLISH_DEPTH) if publish_clock else None
         for joint in self.backend.joints:
             self.create_subscription(ValveCommand, VALVE_COMMAND.format(joint=joint),
@@ -406,6 +409,12 @@ class ValveDriver(Node):
                 pub.publish(msg)
                 if self._lockstep:
                     self._out.append((pub, msg))
+            if s.supply_pa is not None and self._supply_pub.get_subscription_count():
+                supply = FluidPressure(fluid_pressure=s.supply_pa, variance=0.0)
+                supply.header.stamp = stamp
+                self._supply_pub.publish(supply)
+                if self._lockstep:
+                    self._out.append((self._supply_pub, supply))
         self._samples += len(samples)
 
     # --- diagnostics ----------------------------------------------------------------------------

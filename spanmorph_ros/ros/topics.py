@@ -5,7 +5,8 @@ the muscle name ("shoulder_A", ...). All units SI and radians (REP 103).
 """
 
 __all__ = ["CLOCK", "DIAGNOSTICS", "JOINTS_STATE", "JOINTS_TARGET", "PID_STATE", "PUBLISH_DEPTH",
-           "RIG_PRESSURE", "RIG_RAW", "SPAN_COMMAND", "SPAN_SETPOINT", "VALVE_COMMAND", "WING_MEASURED",
+           "RIG_PRESSURE", "RIG_RAW", "RIG_SUPPLY",
+           "SPAN_COMMAND", "SPAN_SETPOINT", "VALVE_COMMAND", "WING_MEASURED",
            "WING_TARGET"]
 
 SPAN_SETPOINT = "/span/setpoint"  # std_msgs/Float64, % of max span, from users / CLI
@@ -18,6 +19,7 @@ VALVE_COMMAND = "/valve/{joint}/command"  # spanmorph_msgs/ValveCommand [V, DAC 
 PID_STATE = "/pid/{joint}/state"  # spanmorph_msgs/PidState
 RIG_RAW = "/rig/raw"  # spanmorph_msgs/RawSample, ADC counts from the board or the sim
 RIG_PRESSURE = "/rig/pressure/{muscle}"  # sensor_msgs/FluidPressure [Pa, absolute]
+RIG_SUPPLY = "/rig/supply"  # sensor_msgs/FluidPressure [Pa, absolute], the valves' supply (sim only)
 DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray
 CLOCK = "/clock"  # rosgraph_msgs/Clock, from valve_driver when it runs the sim clock
 

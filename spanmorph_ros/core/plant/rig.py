@@ -251,7 +251,7 @@ class Trajectory:
 
     Arrays: ``t`` (n,); per joint (n, joints): ``theta`` [rad], ``qdot`` [rad/s], ``command_v`` (DAC
     voltage applied during the period) [V], ``spool_v`` [V], ``pot_counts``; per muscle (n, muscles):
-    ``pressure`` (gauge) [Pa], ``pressure_counts``.
+    ``pressure`` (gauge) [Pa], ``pressure_counts``; ``supply`` (n,) the supply of each period [Pa gauge].
     """
 
     joints: tuple[str, ...]
@@ -264,6 +264,7 @@ class Trajectory:
     pressure: np.ndarray
     pot_counts: np.ndarray
     pressure_counts: np.ndarray
+    supply: np.ndarray
 
 
 Commands = Callable[[float], Sequence[float]] | Sequence[Sequence[float]] | np.ndarray
@@ -399,9 +400,9 @@ class Rig:
         volts = self._quantised_commands(commands, dt, duration)
         n, nj, p_atm = volts.shape[0], len(self.joint_names), self._p_atm
         given = supply is not None
-        if given and np.shape(supply) != (n,):
-            raise ValueError(f"supply must have one value per period, shape ({n},), got {np.shape(supply)}")
-        supply = np.array(supply, dtype=float) if given else np.empty(n)
+        supply = np.array(supply, dtype=float) if supply is not None else np.empty(n)
+        if supply.shape != (n,):
+            raise ValueError(f"supply must have one value per period, shape ({n},), got {supply.shape}")
         times = np.empty(n)
         for k in range(n):
             if not given:
@@ -427,7 +428,7 @@ class Rig:
             joints=self.joint_names, muscles=self.muscle_names, t=times, theta=theta,
             qdot=states[:, :, 1].copy(), command_v=volts, spool_v=states[:, :, 4].copy(), pressure=pressure,
             pot_counts=np.array(pot, dtype=int).reshape(n, nj if sensors else 0),
-            pressure_counts=np.array(counts, dtype=int).reshape(n, 2 * nj if sensors else 0))
+            pressure_counts=np.array(counts, dtype=int).reshape(n, 2 * nj if sensors else 0), supply=supply)
 
     def _quantised_commands(self, commands: Commands, dt: float, duration: float | None) -> np.ndarray:
         """The DAC outputs (n, joints) [V] of :meth:`run`'s periods; the last becomes the held command.
