@@ -158,13 +158,13 @@ _TEMPLATES: dict[str, tuple[tuple[str, ...], str, float, float, float]] = {
     "line_cda": (("{j}.line.cda_a", "{j}.line.cda_b"), "scale", 0.25, 4.0, 1.0),
     "exhaust_cda": (("{j}.valve.exhaust_cda",), "scale", 0.25, 4.0, 1.0),
     "L0": (("pam.{t}.L0",), "scale", 0.9, 1.1, 0.05),
-    "pretension": (("{j}.mounted_lengths.0", "{j}.mounted_lengths.1"), "offset", -0.01, 0.01, 0.002),
+    "mounted_lengths": (("{j}.mounted_lengths.0", "{j}.mounted_lengths.1"), "offset", -0.01, 0.01, 0.002),
 }
 PARAMETERS = tuple(_TEMPLATES)
 """The names ``--params`` takes: per joint (its muscle type's for stretch_stiffness and L0)."""
 DEFAULT_PARAMETERS = PARAMETERS
 """The uncertain ones (issue: lever radius, antagonist stretch stiffness, line and exhaust
-restrictions, muscle L0, pre-tension)."""
+restrictions, muscle L0, pre-tension: mounted_lengths)."""
 
 
 def parameters(names: Sequence[str], joints: Sequence[str], params: PlantParams) -> list[FitParameter]:
@@ -376,6 +376,17 @@ def check_recording(recording: PlantRecording, params: PlantParams, options: Fit
     return keep
 
 
+def _covariance(jac: np.ndarray, scale: np.ndarray, variance: float) -> tuple[np.ndarray, np.ndarray]:
+    """The covariance of x from the Jacobian at the optimum, and which x lie in a direction the data
+    does not determine (a singular value below 1e-8 of the largest, after scaling the columns by
+    ``scale``; their variance is then meaningless)."""
+    _, sv, vt = np.linalg.svd(jac * scale, full_matrices=False)
+    good = sv > sv[0] * 1e-8
+    cov_z = (vt[good].T / sv[good] ** 2) @ vt[good]
+    singular = (np.abs(vt[~good]) > 0.1).any(axis=0)
+    return cov_z * np.outer(scale, scale) * variance, singular
+
+
 def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[str] = DEFAULT_PARAMETERS,
               options: FitOptions | None = None, progress: Callable[[int, float], None] | None = None
               ) -> FitResult:
@@ -403,6 +414,7 @@ def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[st
     lo = [b[0] for b in bounds] + [0.0] * len(knots)
     hi = [b[1] for b in bounds] + [MAX_DROOP] * len(knots)
     x0 = np.concatenate([x0, np.zeros(len(knots))])
+    x_scale = np.array([p.scale for p in fitted] + [0.01] * len(knots))
     use_p = recording.has_pressure
     best: dict[str, Any] = {"cost": math.inf, "x": x0.copy()}
     evaluations = 0
@@ -441,8 +453,7 @@ def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[st
     interrupted = False
     jac = None
     try:
-        sol = least_squares(residuals, x0, bounds=(lo, hi), diff_step=1e-4, method="trf",
-                            x_scale=[p.scale for p in fitted] + [0.01] * len(knots),
+        sol = least_squares(residuals, x0, bounds=(lo, hi), diff_step=1e-4, method="trf", x_scale=x_scale,
                             max_nfev=options.max_evaluations)
         x, jac = sol.x, sol.jac
         cost = float(sol.cost)
@@ -451,17 +462,14 @@ def fit_plant(recording: PlantRecording, params: PlantParams, names: Sequence[st
     calibrated = apply(params, fitted, x[:k], flat)
     after = simulate(calibrated, recording, supply(x))
     m, nx = size, len(x)
-    ci = [math.nan] * k
-    corr = np.full((k, k), np.nan)
+    ci, corr = [math.nan] * k, np.full((k, k), np.nan)
     if jac is not None and m > nx:
-        try:
-            cov = (np.linalg.pinv(jac.T @ jac) * (2.0 * cost / (m - nx)))[:k, :k]
-            sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-            corr = cov / np.outer(sd, sd)
-            ci = [1.96 * abs(value_of(p, xi + s, flat) - value_of(p, xi, flat))
-                  for p, xi, s in zip(fitted, x[:k], sd, strict=True)]
-        except np.linalg.LinAlgError:
-            pass
+        cov, singular = _covariance(jac, x_scale, 2.0 * cost / (m - nx))
+        sd = np.sqrt(np.diag(cov)[:k])
+        with np.errstate(invalid="ignore", divide="ignore"):  # sd 0: a parameter the bag does not move
+            corr = cov[:k, :k] / np.outer(sd, sd)
+        ci = [math.nan if bad else 1.96 * abs(value_of(p, xi + s, flat) - value_of(p, xi, flat))
+              for p, xi, s, bad in zip(fitted, x[:k], sd, singular[:k], strict=True)]
     return FitResult(
         parameters=fitted, start=[value_of(p, xi, flat) for p, xi in zip(fitted, x0[:k], strict=True)],
         fitted=[value_of(p, xi, flat) for p, xi in zip(fitted, x[:k], strict=True)], ci95=ci,

@@ -15,7 +15,8 @@ far (written, marked interrupted).
 Parameters (``--params``, comma-separated, per fitted joint; default all): radius (lever / crank
 radius), stretch_stiffness (the muscle type's antagonist stretch stiffness), line_cda (both line
 restrictions, one factor), exhaust_cda (the valve's exhaust restriction), L0 (the muscle type's
-rest length), pretension (both mounted lengths, one shift).
+rest length), mounted_lengths (both mounted lengths shifted together: the pre-tension is a mounted
+length minus L0).
 """
 
 from __future__ import annotations

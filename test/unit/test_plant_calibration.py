@@ -194,3 +194,23 @@ def test_fit_parameters_are_bounded_by_their_ranges(rig):
     assert moved.shoulder.line.cda_a == pytest.approx(1.1 * rig.shoulder.line.cda_a)
     assert moved.shoulder.mounted_lengths == pytest.approx([m + 0.001 for m in rig.shoulder.mounted_lengths])
     assert moved.pam.dmsp20.stretch_stiffness == 50.0
+
+
+def test_ctrl_c_stops_the_fit_with_the_best_values_so_far(tmp_path, rig, monkeypatch):
+    bag = write_rig_bag(tmp_path / "bag", _true_params(rig), _multisine(20.0))
+    real, calls = pc.simulate, []
+
+    def interrupted_once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 12:  # in the middle of the fit
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pc, "simulate", interrupted_once)
+    out = tmp_path / "out.yaml"
+    assert main(["calibrate", "plant", "--bag", str(bag), "--joint", "shoulder", "--params", "radius",
+                 "-o", str(out)]) == 130
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["interrupted"] and report["evaluations"] == 11
+    assert report["rms_after"]["shoulder"] < report["rms_before"]["shoulder"]  # the best so far, kept
+    assert load_plant_params(out).shoulder.radius == pytest.approx(report["parameters"][0]["fitted"])

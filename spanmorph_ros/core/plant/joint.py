@@ -31,6 +31,7 @@ pressure, :meth:`JointModel.set_supply`), so each joint integrates on its own.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -56,6 +57,15 @@ def sizing_rule(L0: float, travel: float, stroke: float = STROKE) -> tuple[float
     not resist; the built rig's radius and mounted lengths are measurements (JointParams).
     """
     return stroke * L0 / travel, L0 * (1.0 - stroke / 2.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _flow_slope(model: str, b: float, m: float, r_l: float, gas: GasParams) -> float:
+    """Largest slope of the flow function at unit conductance and pressure, probed on 4000 ratios
+    (cached: a calibration builds the rig hundreds of times with the same valve law)."""
+    flow = make_flow(model, b, m, r_l, gas)
+    n = 4000
+    return max(flow(1.0, 1.0, i / n) - flow(1.0, 1.0, (i + 1) / n) for i in range(n)) * n
 
 
 JointRhs = Callable[[float, float, float, float, float, float],
@@ -229,9 +239,7 @@ class JointModel:
         which the grid cannot show (PlantParams.validate rejects it for rosenbrock2).
         """
         v, line, gas = self.params.valve, self.params.line, self.gas
-        flow = make_flow(v.flow_model, v.b, v.m, v.r_l, gas)
-        n = 4000
-        slope = max(flow(1.0, 1.0, i / n) - flow(1.0, 1.0, (i + 1) / n) for i in range(n)) * n
+        slope = _flow_slope(v.flow_model, v.b, v.m, v.r_l, gas)
         c_path = series_conductance(v.conductance, conductance_from_cda(max(line.cda_a, line.cda_b), gas))
         lengths = [L for q in (self.q_lo, self.q_hi) for L in self.lengths(q)]
         v_min = min(self.muscle.volume(L) for L in lengths) + min(line.dead_volume_a, line.dead_volume_b)
