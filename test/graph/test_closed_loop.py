@@ -75,7 +75,9 @@ class Listener(Probe):
             self.subscribe(ValveCommand, f"/valve/{j}/command", lambda m, j=j: self.valves[j].append(
                 (time.monotonic(), m.volts, _seconds(m.header.stamp))), 50)
         self.pid_states: deque[tuple[float, PidState]] = deque(maxlen=4000)  # (receive time, message)
-        self.subscribe(PidState, "/pid/shoulder/state", self._pid, 50)
+        # As deep as the publisher's history (PUBLISH_DEPTH): a lagging probe misses no PID step, which
+        # the I-term identity of the retuning test needs (it reads consecutive steps).
+        self.subscribe(PidState, "/pid/shoulder/state", self._pid, 1000)
         self.setpoint = self.publisher(Float64, "/span/setpoint")
         self.params = self.node.create_client(SetParameters, "/joint_pid_shoulder/set_parameters")
 
@@ -160,6 +162,9 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     try:
         centred = lambda: all(q and q[-1][1] == 5.0 and q[-1][0] > g.state_t for q in g.valves.values())
         assert g.poll(centred, 2.0), "valves were not centred after the feedback stopped"
+        # The listener takes one message per topic per spin, so joint states can still be queued here
+        # behind the centre commands: take the last feedback once none has arrived for 0.3 s.
+        assert g.poll(lambda: time.monotonic() - g.state_t > 0.3, 5.0)
         t_last_feedback, last_stamp = g.state_t, g.state_stamp
         centre_stamp = max(min(stamp for _, v, stamp in q if stamp > last_stamp and v == 5.0)
                            for q in g.valves.values())
@@ -191,6 +196,9 @@ def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):
     """
     _sup, _children, g = graph
     assert g.params.wait_for_service(timeout_sec=5.0)
+    # The precondition: the loop is closed (the previous test restarts the feedback publisher).
+    assert g.poll(lambda: sum(1 for t, m in g.pid_states if t > time.monotonic() - 0.3 and not m.held) > 10,
+                  WALL_TIMEOUT)
     g.spin_for(1.0)
     old_kp, new_kp, ki = 20.0, 40.0, 5.0  # joint_pid_shoulder in the rig YAML, then the new kp
     law = PidParams()  # antiwindup and t_track: the rig YAML keeps the defaults
@@ -200,8 +208,13 @@ def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):
     t_set = time.monotonic()
     future = g.params.call_async(request)
     assert g.poll(future.done, 5.0) and future.result().results[0].successful
-    g.spin_for(0.3)
-    states = [m for t, m in g.pid_states if t >= t_set - 0.3]
+    # This node may lag the graph (one message per topic per spin): wait until a step of the new kp
+    # has arrived, then 1 s more of them (a loaded machine jitters the sample period: the I-term
+    # identity below needs 20 steps at the sample rate).
+    new_gain = lambda m: abs(m.error) > 1e-6 and m.p_term == pytest.approx(new_kp * m.error, rel=1e-9)
+    assert g.poll(lambda: any(new_gain(m) for t, m in g.pid_states if t >= t_set), WALL_TIMEOUT)
+    g.spin_for(1.0)
+    states = [m for t, m in g.pid_states if t >= t_set - 0.5]
     gains = []
     for m in states:
         assert not m.held and m.d_term == 0.0 and m.feedforward == 0.0, m
@@ -217,7 +230,7 @@ def test_retuning_kp_at_run_time_changes_the_output_without_a_bump(graph):
     for prev, a, b in zip(states, states[1:], states[2:], strict=False):
         dt_a, dt_b = ((stamp_ns(y.header.stamp) - stamp_ns(x.header.stamp)) * 1e-9
                       for x, y in ((prev, a), (a, b)))
-        if 0.005 < dt_a < 0.015 and 0.005 < dt_b < 0.015:  # three consecutive updates: none missed here
+        if 0.005 < dt_a < 0.015 and 0.005 < dt_b < 0.015:  # three consecutive updates at the sample rate
             v = 5.0 + a.p_term + a.i_term
             i_next = a.i_term + ki * a.error * dt_a + min(1.0, dt_a / law.t_track) * (a.output - v)
             assert b.i_term == pytest.approx(max(-law.i_max, min(law.i_max, i_next)), rel=1e-9, abs=1e-12)
