@@ -56,6 +56,8 @@ class ValveProbe(Probe):
                 self.watch_diagnostics()]  # after the samples: those a status covers are in before it
         subs += [self.subscribe(FluidPressure, f"/rig/pressure/{m}", self.pressure[m].append, 500)
                  for m in MUSCLES]
+        self.supply: list[FluidPressure] = []
+        subs.append(self.subscribe(FluidPressure, "/rig/supply", self.supply.append, 500))
         self.created_ns = time.time_ns()  # every message received was published after this
         self.wait_matched(subscriptions=subs, timeout=60.0, what="valve_driver")  # with the start
 
@@ -217,6 +219,15 @@ class TestRealTimeProcess:
                 assert 0.9e5 < msg.fluid_pressure < 7.2e5  # absolute: atmosphere .. supply
                 checked += 1
         assert checked >= 60
+
+    def test_the_sim_publishes_its_supply_with_each_sample(self, probe):
+        """/rig/supply: the plant's supply during each sample period (absolute Pa), the nominal 6 bar
+        drooped by the rig's ripple (1.7 %: a sample never above the nominal, never 20 % below)."""
+        probe.spin_until(lambda: len(probe.supply) >= 20)
+        stamps = {stamp_ns(m.header.stamp) for m in probe.raw}
+        nominal = PLANT.supply_pressure + PLANT.gas.p_atm
+        assert sum(stamp_ns(m.header.stamp) in stamps for m in probe.supply) >= 10  # one per sample
+        assert all(nominal - 0.2 * PLANT.supply_pressure <= m.fluid_pressure <= nominal for m in probe.supply)
 
     def test_commands_move_the_joints_the_commanded_way_and_timeout_centres_them(self, probe):
         """7 V / 3 V move the joints up / down, by more than 0.05 rad in 0.6 s of plant time; once the
