@@ -276,7 +276,8 @@ class FitOptions:
     pressure_scale: float = 0.1e5
     """Pressure error [Pa] that counts as one unit of residual."""
     max_evaluations: int = 400
-    """Largest number of simulations."""
+    """The optimiser's evaluation limit (scipy ``max_nfev``; the simulations of the finite-difference
+    Jacobian come on top)."""
     droop_spacing: float = 5.0
     """Spacing [s] of the knots of the fitted supply droop, for a bag without /rig/supply (0: the
     nominal supply throughout). The regulator's droop under varying flow (plant.supply_ripple) then

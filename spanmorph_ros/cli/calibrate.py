@@ -54,7 +54,8 @@ def register(subparsers: Any) -> None:
     plant.add_argument("--settle", type=float, default=2.0, metavar="S",
                        help="leading seconds left out of the fit (default 2)")
     plant.add_argument("--max-evals", type=int, default=400, metavar="N",
-                       help="largest number of simulations (default 400)")
+                       help="the optimiser's evaluation limit, the Jacobian's simulations not counted "
+                       "(default 400)")
     plant.add_argument("-o", "--output", type=pathname, required=True, help="calibrated rig YAML to write")
     plant.set_defaults(func=run_plant)
 
