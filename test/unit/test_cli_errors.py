@@ -400,7 +400,7 @@ CASES = [
     # the dispatcher
     ('cli-unknown-command', 'fly',
      "spanmorph: error: argument COMMAND: invalid choice: 'fly' (choose from 'map', 'experiment', "
-     "'bringup', 'setpoint', 'record', 'bag', 'plot', 'mcu-emulator', 'sysid', 'tune')"),
+     "'bringup', 'setpoint', 'record', 'bag', 'plot', 'mcu-emulator', 'sysid', 'tune', 'calibrate')"),
 ]
 """(id, argv with placeholders, the whole stderr line expected)."""
 
