@@ -740,15 +740,19 @@ class Emulator:
             self.board.service(now)
             return
         master, slave = pty
-        self._check_baud(slave)
         # Read whether or not select saw the pty readable: this thread may have been held up (the
         # scheduler, the GIL) between select and ``now``, and the host's frames of that time are
         # waiting; a UART would have received them, so they feed the watchdog before service()
         # judges it at ``now``.
         data = _read(master)
+        # The rate is read after the bytes (a host sets its rate when it opens the port, before it
+        # writes) and again just before the board's bytes go out: a rate read once per pass let a
+        # host that opened in between exchange clean frames at the wrong rate.
+        self._check_baud(slave)
         if data:
             self.board.receive(self.line.wire(data), now)
         self.board.service(now)
+        self._check_baud(slave)
         self._write()
 
     def _timers(self, now: float) -> None:
