@@ -66,6 +66,12 @@ potentiometer_publisher:
     calibration:
       shoulder: {offset_counts: 100.0} # must match the potentiometer actually fitted (plant.sensors.pot in sim)
     filter: {position_tau: 0.0, velocity_tau: 0.05}
+    # Where each joint rests when fully driven (both valves at dac.u_lo, then u_hi) [rad]. The twin's
+    # muscles stall short of the Table 1 stops, here (test_end_stops holds these to the plant);
+    # `spanmorph calibrate pots` derives the calibration from the counts there. On the rig: measure.
+    end_stops:
+      shoulder: [0.9233, 1.1501]   # 52.90-65.90 deg
+      elbow: [1.8476, 2.3517]      # 105.86-134.74 deg
 
 # PID gains (V/rad, V/(rad s), V s/rad), hand-tuned on the calibrated twin: kp 20 keeps the phase
 # lag of the Fig 15 span sine under 5 deg where the joints reach their limits (docs/plant.md).

@@ -23,7 +23,8 @@ from typing import TYPE_CHECKING, NoReturn
 if TYPE_CHECKING:
     from spanmorph_ros.graph.description import Argument
 
-__all__ = ["SUBCOMMANDS", "UsageError", "add_option", "main", "number", "params_file", "pathname"]
+__all__ = ["SUBCOMMANDS", "SerialShorthand", "UsageError", "add_option", "main", "number", "params_file",
+           "pathname"]
 
 SUBCOMMANDS: dict[str, str] = {
     "map": "span -> tip target -> joint angles, with the FK check",
@@ -58,6 +59,14 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         """Raise ``message`` for :func:`main` to print."""
         raise _ArgumentError(self.prog, message)
+
+
+class SerialShorthand(argparse.Action):
+    """``--serial PORT``: shorthand for ``--backend serial --port PORT``."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        namespace.backend, namespace.port = "serial", values
 
 
 def number(lo: float | None = None, hi: float | None = None, unit: str = "",

@@ -31,7 +31,7 @@ import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
-from spanmorph_ros.cli import UsageError, add_option, number, pathname
+from spanmorph_ros.cli import SerialShorthand, UsageError, add_option, number, pathname
 from spanmorph_ros.graph import Graph, GraphError, NodeSpec, Supervisor, build_graph
 from spanmorph_ros.graph.description import CONTAINER, RECORDER, arguments
 from spanmorph_ros.graph.supervisor import executable
@@ -66,14 +66,6 @@ RUNNING_EXIT = "exited: /{name} with code {code}; stopping the graph"
 """How a node's exit is printed, while the graph starts and once it runs."""
 
 
-class _Serial(argparse.Action):
-    """``--serial PORT``: shorthand for ``--backend serial --port PORT``."""
-
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
-                 option_string: str | None = None) -> None:
-        namespace.backend, namespace.port = "serial", values
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``bringup`` subcommand: the graph's arguments (description.arguments) and bringup's own."""
     p = sub.add_parser("bringup", help="start the rig graph (sim or serial): a process per node, or composed",
@@ -83,7 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         add_option(backend if a.name == "backend" else p, a)
     backend.add_argument("--sim", dest="backend", action="store_const", const="sim",
                          default=argparse.SUPPRESS, help="shorthand for --backend sim")
-    backend.add_argument("--serial", action=_Serial, metavar="PORT", default=argparse.SUPPRESS,
+    backend.add_argument("--serial", action=SerialShorthand, metavar="PORT", default=argparse.SUPPRESS,
                          help="shorthand for --backend serial --port PORT")
     p.add_argument("--duration", type=number(MIN_DURATION, unit="s"), default=None,
                    help=f"stop after this many seconds once every node is up (at least {MIN_DURATION:g}); "

@@ -1,4 +1,6 @@
-"""``spanmorph calibrate plant``: fit the simulated rig's physical parameters to a bag of the rig.
+"""``spanmorph calibrate plant | pots``: the twin from a bag; the potentiometers from the end stops.
+
+``calibrate plant``: fit the simulated rig's physical parameters to a bag of the rig.
 
 The bag's valve commands (``/valve/<joint>/command``) are replayed open loop through the compiled
 plant, from the twin's rest state, and ``--params`` are fitted (bounded least squares) to the
@@ -17,6 +19,17 @@ radius), stretch_stiffness (the muscle type's antagonist stretch stiffness), lin
 restrictions, one factor), exhaust_cda (the valve's exhaust restriction), L0 (the muscle type's
 rest length), mounted_lengths (both mounted lengths shifted together: the pre-tension is a mounted
 length minus L0).
+
+``calibrate pots --sim | --serial PORT``: the first thing to do on a rig. Starts valve_driver and
+potentiometer_publisher (as bringup does, with its ``--config``, ``--params`` and ``--set``),
+drives each joint's valve slowly to ``dac.u_lo`` and then ``dac.u_hi``, open loop, holds each until
+the counts settle, and derives each joint's offset, gain and sign from the counts at rest and the
+rig YAML's ``end_stops`` (potentiometer_publisher; where a joint has none, Table 1's joint limits
+are assumed, and said). A reading at an ADC rail, noise at rest, too few counts between the stops,
+travel that is not monotonic and counts reversed against ``calibration.<joint>.sign`` are errors
+naming the joint (exit 1; nothing written). The valves are centred when it ends, fails or is
+interrupted. Writes ``-o``: a params file of potentiometer_publisher's ``calibration`` that
+``spanmorph bringup --params`` takes.
 """
 
 from __future__ import annotations
@@ -30,9 +43,9 @@ from typing import Any
 
 import yaml
 
-from spanmorph_ros.cli import UsageError, params_file, pathname
+from spanmorph_ros.cli import SerialShorthand, UsageError, add_option, params_file, pathname
 
-__all__ = ["register", "run_plant", "write_config"]
+__all__ = ["register", "run_plant", "run_pots", "write_config"]
 
 
 def register(subparsers: Any) -> None:
@@ -58,6 +71,29 @@ def register(subparsers: Any) -> None:
                        "(default 400)")
     plant.add_argument("-o", "--output", type=pathname, required=True, help="calibrated rig YAML to write")
     plant.set_defaults(func=run_plant)
+    _register_pots(sub)
+
+
+def _register_pots(sub: Any) -> None:
+    from spanmorph_ros.core.joints import ACTIVE_JOINTS
+    from spanmorph_ros.graph.description import arguments
+
+    pots = sub.add_parser("pots", help="calibrate the joint potentiometers at the end stops (live graph)",
+                          description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    backend = pots.add_mutually_exclusive_group(required=True)
+    backend.add_argument("--sim", dest="backend", action="store_const", const="sim",
+                         help="the simulated rig")
+    backend.add_argument("--serial", action=SerialShorthand, metavar="PORT",
+                         help="the board on serial port PORT")
+    for a in arguments():
+        if a.name in ("config", "params", "set"):
+            add_option(pots, a)
+    pots.add_argument("--joint", choices=ACTIVE_JOINTS, help="calibrate one joint (default: both)")
+    pots.add_argument("--log-dir", type=pathname, default=None, metavar="DIR",
+                      help="write each node's output to DIR/<node>.log")
+    pots.add_argument("-o", "--output", type=pathname, required=True,
+                      help="params file to write (potentiometer_publisher's calibration)")
+    pots.set_defaults(func=run_pots, port=None)
 
 
 def write_config(source: Path, output: Path, values: dict[str, Any], comment: str) -> None:
@@ -183,3 +219,56 @@ def run_plant(args: argparse.Namespace) -> int:
     print(f"{status}, {result.wall:.1f} s")
     print(f"{args.output}\n{report_path}\n{plot_path}")
     return 130 if result.interrupted else 0
+
+
+def run_pots(args: argparse.Namespace) -> int:
+    """Build the two-node graph, drive, derive, print, write."""
+    from spanmorph_ros.analysis import pot_calibration as pc
+    from spanmorph_ros.core.config import ConfigError
+    from spanmorph_ros.core.end_stops import PotCheckError
+    from spanmorph_ros.core.joints import ACTIVE_JOINTS
+    from spanmorph_ros.graph import GraphError, build_graph
+
+    if args.output.is_dir():
+        raise UsageError(f"-o {args.output}: is a directory; give the params file to write")
+    values = {"backend": args.backend, "port": args.port, "params": args.params, "set": args.set,
+              "only": list(pc.NODES)}
+    if args.config is not None:
+        values["config"] = args.config
+    try:
+        graph = build_graph(values)
+    except GraphError as exc:
+        raise UsageError(str(exc)) from None
+    joints = [args.joint] if args.joint else list(ACTIVE_JOINTS)
+    try:
+        results = pc.calibrate_pots(graph, joints, args.log_dir, say=lambda line: print(line, flush=True))
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    except (pc.PotCalibrationError, PotCheckError) as exc:
+        print(f"spanmorph calibrate pots: error: {exc}; valves centred, nothing written", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("spanmorph calibrate pots: interrupted; valves centred, nothing written", file=sys.stderr)
+        return 130
+    print(f"{'joint':<9} {'stops [deg]':>15} {'counts at stops':>17} {'offset':>9} {'counts/rad':>11} "
+          f"{'sign':>4}  {'read before [deg]':>17}")
+    for r in results:
+        lo, hi = (math.degrees(a) for a in r.stops)
+        before = "/".join(f"{math.degrees(a):.2f}" for a in r.read_before)
+        after, old = r.after, r.before
+        print(f"{r.joint:<9} {lo:>7.2f}-{hi:<7.2f} {r.lower.mean:>8.1f}/{r.upper.mean:<8.1f} "
+              f"{after.offset_counts:>9.2f} {after.counts_per_rad:>11.3f} {after.sign:>+4d}  {before:>17}")
+        print(f"  {r.joint} before: offset {old.offset_counts:g}, {old.counts_per_rad:.3f} counts/rad, "
+              f"sign {old.sign:+d}{'; stops assumed (Table 1)' if r.stops_assumed else ''}")
+    calibration = {r.joint: {"offset_counts": round(r.after.offset_counts, 3),
+                             "counts_per_rad": round(r.after.counts_per_rad, 4), "sign": r.after.sign}
+                   for r in results}
+    doc = {"potentiometer_publisher": {"ros__parameters": {"calibration": calibration}}}
+    source = f"--serial {args.port}" if args.backend == "serial" else "--sim"
+    stops = "; ".join(f"{r.joint} stops {'assumed (Table 1)' if r.stops_assumed else 'from end_stops'}"
+                      for r in results)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(f"# spanmorph calibrate pots {source}: {stops}. For spanmorph bringup --params.\n"
+                           + yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    print(args.output)
+    return 0

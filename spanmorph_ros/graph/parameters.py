@@ -182,6 +182,7 @@ NODE_PARAMETERS: dict[str, NodeParameters] = {
     "potentiometer_publisher": NodeParameters({
         "calibration": Group("spanmorph_ros.core.calibration:PotentiometerParams", "calibration."),
         "filter": Group("spanmorph_ros.core.calibration:FilterParams", "filter."),
+        "end_stops": Group("spanmorph_ros.core.end_stops:EndStopParams", "end_stops."),
         "monitor": Group("spanmorph_ros.nodes.potentiometer_publisher:MonitorParams", "raw_"),
     }, singles={"lockstep": _LOCKSTEP}),
     "recorder": NodeParameters({"options": Group("spanmorph_ros.recording.options:RecordOptions")}),

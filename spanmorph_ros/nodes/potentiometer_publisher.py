@@ -7,7 +7,9 @@ reading outside the ADC range is published as NaN (the PID then holds its output
 
 Diagnostics (status ``<node>: potentiometers``): OK with the measured sample rate; WARN while
 waiting for the first sample, and for ``raw_rate_window`` after a reading at an ADC rail,
-outside the ADC range, of an uncalibrated joint or a malformed sample (as many counts as joint
+outside the ADC range, of an uncalibrated joint, of an angle further than ``end_stops.margin``
+beyond the joint's end stops (``end_stops``, :mod:`spanmorph_ros.core.end_stops`: a slipped or
+mis-set potentiometer; the angle is still published) or a malformed sample (as many counts as joint
 names, else refused whole: nothing is published for it); ERROR when no well-formed sample arrived
 for ``raw_timeout``. Sample ages, the rate and the check timer are on the steady clock whatever
 ``use_sim_time`` says (:mod:`spanmorph_ros.core.freshness`), so the ERROR comes within
@@ -37,6 +39,7 @@ from spanmorph_ros.core.calibration import (
     PotentiometerParams,
 )
 from spanmorph_ros.core.config import param
+from spanmorph_ros.core.end_stops import EndStopParams
 from spanmorph_ros.core.freshness import Freshness, State
 from spanmorph_ros.core.joints import ACTIVE_JOINTS, WRIST, WRIST_FOLLOWS
 from spanmorph_ros.core.rate import RateMeter
@@ -72,6 +75,7 @@ class PotentiometerPublisher(Node):
         self._pots = self._potentiometers(bind(self, PotentiometerParams, "calibration.",
                                                self._set_calibration).value)
         self._filter_params = bind(self, FilterParams, "filter.", self._set_filter).value
+        self._stops = bind(self, EndStopParams, "end_stops.", self._set_stops).value
         self._filters = {name: AngleFilter(self._filter_params) for name in self._pots}
         self._monitor = bind(self, MonitorParams, "raw_", self._set_monitor).value
         self._health = Health(self, hardware_id="potentiometers")
@@ -84,7 +88,7 @@ class PotentiometerPublisher(Node):
         self._epoch: int | None = None  # stamp [ns] of the first sample, the filters' time origin
         self._issue: str | None = None  # the latest reading problem and when it happened
         self._issue_at = 0
-        self._counts = {"samples": 0, "rail_readings": 0, "invalid_readings": 0}
+        self._counts = {"samples": 0, "rail_readings": 0, "invalid_readings": 0, "beyond_stops": 0}
         self._pub = self.create_publisher(JointState, JOINTS_STATE, PUBLISH_DEPTH)
         self.create_subscription(RawSample, RIG_RAW, self._on_raw, 10)
         self._timer = self.create_timer(1.0 / self._monitor.check_rate, self._check, clock=self._steady)
@@ -97,6 +101,9 @@ class PotentiometerPublisher(Node):
 
     def _set_calibration(self, params: PotentiometerParams) -> None:
         self._pots = self._potentiometers(params)
+
+    def _set_stops(self, params: EndStopParams) -> None:
+        self._stops = params
 
     def _set_filter(self, params: FilterParams) -> None:
         self._filters = {name: AngleFilter(params) for name in self._pots}
@@ -145,6 +152,12 @@ class PotentiometerPublisher(Node):
                 if pot.at_rail(counts):
                     self._counts["rail_readings"] += 1
                     self._note(now, f"{name}: reading {counts} at an ADC rail")
+                beyond = self._stops.beyond(name, angle)
+                if beyond:
+                    self._counts["beyond_stops"] += 1
+                    self._note(now, f"{name}: {math.degrees(angle):.1f} deg is {math.degrees(beyond):.1f} "
+                               "deg beyond the end stops and their margin (end_stops): recalibrate "
+                               "(spanmorph calibrate pots)")
             position, velocity = self._filters[name].update(angle, t)
             names.append(name)
             positions.append(position)

@@ -65,6 +65,7 @@ class Listener(Probe):
                                                                       for j in ("shoulder", "elbow")}
         self.state_t = 0.0  # receive time of the latest /joints/state
         self.state_stamp = 0.0  # its header stamp [s]
+        self.state_lag = 0.0  # its receive time here minus its stamp [s] (both wall clock)
         self.pid: deque[tuple[float, float, float]] = deque(maxlen=4000)
         self.subscribe(WingTarget, "/wing/measured", lambda m: self.span.append(
             (time.monotonic(), _seconds(m.header.stamp), m.span_pct)), 50)
@@ -88,6 +89,7 @@ class Listener(Probe):
 
     def _state(self, msg: JointState) -> None:
         self.state_t, self.state_stamp = time.monotonic(), _seconds(msg.header.stamp)
+        self.state_lag = time.time() - self.state_stamp
 
     def reported_error(self, node: str, since: float, error: bool) -> bool:
         """True once ``node`` has published an ERROR (or, with ``error=False``, a non-ERROR) status."""
@@ -157,7 +159,11 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     sup, children, g = graph
     pot = children["potentiometer_publisher"]
     g.command_span(56.0)
-    assert g.poll(lambda: g.settled(56.0, time.monotonic() - 0.5), WALL_TIMEOUT)  # the precondition
+    # The precondition: settled, and this node hears the feedback itself. It discovers each node of the
+    # graph on its own, so /wing/measured can arrive here while /joints/state does not yet (a CI run
+    # stopped the publisher before this node had any of its messages: last stamp 0.0).
+    assert g.poll(lambda: g.settled(56.0, time.monotonic() - 0.5) and time.monotonic() - g.state_t < 0.1,
+                  WALL_TIMEOUT)
     sup.stop(pot)
     try:
         centred = lambda: all(q and q[-1][1] == 5.0 and q[-1][0] > g.state_t for q in g.valves.values())
@@ -168,7 +174,9 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
         t_last_feedback, last_stamp = g.state_t, g.state_stamp
         centre_stamp = max(min(stamp for _, v, stamp in q if stamp > last_stamp and v == 5.0)
                            for q in g.valves.values())
-        assert centre_stamp - last_stamp <= 0.2
+        assert centre_stamp - last_stamp <= 0.2, (
+            f"centre {centre_stamp - last_stamp:.3f} s after the last feedback stamp; that feedback reached "
+            f"this node {g.state_lag:.3f} s after its stamp")
         assert g.poll(lambda: g.reported_error("joint_pid", t_last_feedback, error=True), 1.0)
     finally:
         # Restart the potentiometer publisher (also if the checks failed, for the next test).

@@ -139,6 +139,23 @@ def test_rail_reading_warns(ros):
         node.destroy_node()
 
 
+def test_an_angle_beyond_the_end_stops_warns_and_is_still_published(ros):
+    # elbow stops 30-40 deg, margin 2 deg: 200 counts is 35.2 deg, 240 counts 42.2 deg (2.2 deg beyond)
+    probe, node = make_probe(**{"end_stops.elbow": [math.radians(30.0), math.radians(40.0)],
+                                "end_stops.margin": math.radians(2.0)})
+    try:
+        probe.feed_until(lambda: probe.level() == OK, feed=[100, 200])
+        probe.feed_until(lambda: probe.level() == WARN, feed=[100, 240])
+        message = probe.diags[-1].message
+        assert message.startswith("elbow: 42.2 deg is 0.2 deg beyond the end stops")
+        assert "calibrate pots" in message
+        assert probe.diags[-1].values["beyond_stops"] != "0"
+        assert probe.states[-1].position[1] == pytest.approx(240 * RAD_PER_COUNT)  # still published
+    finally:
+        probe.close()
+        node.destroy_node()
+
+
 def test_samples_stopping_raise_error_and_resuming_clears_it(ros):
     probe, node = make_probe(**{"raw_rate_window": 0.2})
     try:
