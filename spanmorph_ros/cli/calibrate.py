@@ -27,7 +27,8 @@ the counts settle, and derives each joint's offset, gain and sign from the count
 rig YAML's ``end_stops`` (potentiometer_publisher; where a joint has none, Table 1's joint limits
 are assumed, and said). A reading at an ADC rail, noise at rest, too few counts between the stops,
 travel that is not monotonic and counts reversed against ``calibration.<joint>.sign`` are errors
-naming the joint (exit 1; nothing written). The valves are centred when it ends, fails or is
+naming the joint (exit 1; nothing written); ``--noise-max``, ``--min-span`` and
+``--travel-tolerance`` set the first three bounds [counts]. The valves are centred when it ends, fails or is
 interrupted. Writes ``-o``: a params file of potentiometer_publisher's ``calibration`` that
 ``spanmorph bringup --params`` takes.
 """
@@ -43,7 +44,7 @@ from typing import Any
 
 import yaml
 
-from spanmorph_ros.cli import SerialShorthand, UsageError, add_option, params_file, pathname
+from spanmorph_ros.cli import SerialShorthand, UsageError, add_option, number, params_file, pathname
 
 __all__ = ["register", "run_plant", "run_pots", "write_config"]
 
@@ -75,6 +76,8 @@ def register(subparsers: Any) -> None:
 
 
 def _register_pots(sub: Any) -> None:
+    from spanmorph_ros.core.config import iter_specs
+    from spanmorph_ros.core.end_stops import StopChecks
     from spanmorph_ros.core.joints import ACTIVE_JOINTS
     from spanmorph_ros.graph.description import arguments
 
@@ -89,6 +92,10 @@ def _register_pots(sub: Any) -> None:
         if a.name in ("config", "params", "set"):
             add_option(pots, a)
     pots.add_argument("--joint", choices=ACTIVE_JOINTS, help="calibrate one joint (default: both)")
+    for name, _hint, default, spec in iter_specs(StopChecks):
+        pots.add_argument(f"--{name.replace('_', '-')}", dest=name, default=default, metavar="N",
+                          type=number(spec.lo, spec.hi, spec.unit),
+                          help=f"{spec.doc} (default {default:g} {spec.unit}) [A]")
     pots.add_argument("--log-dir", type=pathname, default=None, metavar="DIR",
                       help="write each node's output to DIR/<node>.log")
     pots.add_argument("-o", "--output", type=pathname, required=True,
@@ -224,8 +231,8 @@ def run_plant(args: argparse.Namespace) -> int:
 def run_pots(args: argparse.Namespace) -> int:
     """Build the two-node graph, drive, derive, print, write."""
     from spanmorph_ros.analysis import pot_calibration as pc
-    from spanmorph_ros.core.config import ConfigError
-    from spanmorph_ros.core.end_stops import PotCheckError
+    from spanmorph_ros.core.config import ConfigError, iter_specs
+    from spanmorph_ros.core.end_stops import PotCheckError, StopChecks
     from spanmorph_ros.core.joints import ACTIVE_JOINTS
     from spanmorph_ros.graph import GraphError, build_graph
 
@@ -241,7 +248,9 @@ def run_pots(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     joints = [args.joint] if args.joint else list(ACTIVE_JOINTS)
     try:
-        results = pc.calibrate_pots(graph, joints, args.log_dir, say=lambda line: print(line, flush=True))
+        checks = StopChecks(**{name: getattr(args, name) for name, *_ in iter_specs(StopChecks)})
+        results = pc.calibrate_pots(graph, joints, args.log_dir, checks=checks,
+                                    say=lambda line: print(line, flush=True))
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     except (pc.PotCalibrationError, PotCheckError) as exc:

@@ -397,6 +397,22 @@ CASES = [
     ('mcu-link-empty', "mcu-emulator --link ''",
      'spanmorph mcu-emulator: error: argument --link: an empty path is not allowed; give a file or '
      'folder name'),
+    # spanmorph calibrate pots
+    ('calibrate-pots-no-backend', 'calibrate pots -o {out}',
+     'spanmorph calibrate pots: error: one of the arguments --sim --serial is required'),
+    ('calibrate-pots-noise-negative', 'calibrate pots --sim --noise-max -1 -o {out}',
+     'spanmorph calibrate pots: error: argument --noise-max: -1 is not in the allowed range [0, 10000] '
+     'counts'),
+    ('calibrate-pots-unknown-stop',
+     'calibrate pots --sim --set potentiometer_publisher:end_stops.wrist:=[0.0,1.0] -o {out}',
+     'spanmorph calibrate: error: set potentiometer_publisher:end_stops.wrist:=[0.0,1.0]: '
+     'end_stops.wrist is not a parameter of potentiometer_publisher; closest: end_stops.margin'),
+    ('calibrate-pots-stops-reversed',
+     'calibrate pots --sim --set potentiometer_publisher:end_stops.elbow:=[2.0,1.0] -o {out}',
+     'spanmorph calibrate: error: end_stops.elbow: the lower stop must be below the upper one, got '
+     '[2, 1] rad'),
+    ('calibrate-pots-output-dir', 'calibrate pots --sim -o {dir}',
+     'spanmorph calibrate: error: -o {dir}: is a directory; give the params file to write'),
     # the dispatcher
     ('cli-unknown-command', 'fly',
      "spanmorph: error: argument COMMAND: invalid choice: 'fly' (choose from 'map', 'experiment', "
