@@ -48,6 +48,11 @@
       domain_lo: 25.0                  # operating domain [% of max span]
       domain_hi: 75.0
       out_of_domain: error             # span_command refuses setpoints outside the domain
+    # The semi-span's planform (core/planform.py), for /wing/area/setpoint and /wing/area/measured [A]:
+    # a chord strip per member and the skin between them; the paper gives no planform.
+    wing_area:
+      model: members
+      chords: [0.22, 0.22, 0.16]       # [m] humerus, forearm, hand: 0.1426 m^2 straight, aspect ratio 6.9
 
 span_command:
   ros__parameters:

@@ -4,7 +4,9 @@ Panels (time in s from the start of the window, on the bag's log times = receive
 (a) span command ``/span/command`` [% of max span] (``span_pct`` of spanmorph_msgs/SpanCommand, or
 ``data`` of the std_msgs/Float64 that bags of older versions carry); (b) dependent variables y3
 [mm] and theta3 [deg] from ``/wing/target``; (c) IK joint targets ``/joints/target`` [deg]; (d) PAM
-pressures ``/rig/pressure/*`` [bar absolute]; (e) measured joint angles ``/joints/state`` [deg].
+pressures ``/rig/pressure/*`` [bar absolute]; (e) measured joint angles ``/joints/state`` [deg];
+and, when the bag has ``/wing/area/measured``, (f) the wing area [m^2]: measured (the area of the
+measured pose) and requested (``/wing/area/setpoint``, held from each setpoint on).
 
 Tracking, per joint present in both ``/joints/target`` and ``/joints/state``: the angular
 frequency w is found by a least-squares sine fit to the span command (FFT peak, then refined);
@@ -34,7 +36,15 @@ from spanmorph_ros.core.sysid import MIN_SAMPLES, SineFit, wrap_phase
 from spanmorph_ros.core.sysid import fit_sine as fit_at
 from spanmorph_ros.recording.errors import UnknownTopicError, UnknownTypeError
 from spanmorph_ros.recording.reader import Bag
-from spanmorph_ros.ros.topics import JOINTS_STATE, JOINTS_TARGET, RIG_PRESSURE, SPAN_COMMAND, WING_TARGET
+from spanmorph_ros.ros.topics import (
+    JOINTS_STATE,
+    JOINTS_TARGET,
+    RIG_PRESSURE,
+    SPAN_COMMAND,
+    WING_AREA_MEASURED,
+    WING_AREA_SETPOINT,
+    WING_TARGET,
+)
 
 __all__ = ["MIN_TARGET_STD", "PA_PER_BAR", "PRESSURE_PREFIX", "REQUIRED", "SPAN_FIELDS", "STAGE_TOPICS",
            "Fig15Options", "Series", "Signals", "Stages", "Tracking", "fit_sine", "format_tracking",
@@ -84,6 +94,8 @@ class Stages:
     pressures: Series
     measured: Series
     start_ns: int
+    area: Series | None = None
+    """The wing area stage ("measured", and "requested" where set in the window), if the bag has it."""
 
 
 @dataclass(frozen=True)
@@ -140,6 +152,10 @@ def _samples(topic: str, msg: Any, span: str) -> list[tuple[str, str, float]]:
         return [("span", "span", getattr(msg, span))]
     if topic == WING_TARGET:
         return [("wing", "y3", msg.y3), ("wing", "theta3", msg.theta3)]
+    if topic == WING_AREA_MEASURED:
+        return [("area", "measured", msg.data)]
+    if topic == WING_AREA_SETPOINT:
+        return [("area", "requested", msg.data)]
     if topic in (JOINTS_TARGET, JOINTS_STATE):
         return [(topic, name, float(pos)) for name, pos in zip(msg.name, msg.position, strict=False)]
     return [("pressure", topic[len(PRESSURE_PREFIX):], msg.fluid_pressure)]
@@ -164,7 +180,7 @@ def _series(raw: Signals, path: str | Path) -> dict[str, Series]:
     the topics with no message in the window."""
     if empty := [topic for group, topic in STAGE_TOPICS.items() if group not in raw]:
         raise UnknownTopicError(f"{path}: no messages in the plotted window on: {', '.join(empty)}")
-    series = {g: Series() for g in STAGE_TOPICS}
+    series = {g: Series() for g in (*STAGE_TOPICS, "area")}
     for group, signals in raw.items():
         for name, (ts, vs) in signals.items():
             series[group].add(name, ts, vs)
@@ -179,10 +195,12 @@ def load_stages(path: str | Path, options: Fig15Options | None = None) -> Stages
         pressure_topics = _pressure_topics(bag)
         span = span_field(bag)
         start, end = _window(bag, options)
-        raw = _read_window(bag, [*REQUIRED, *pressure_topics], span, start, end)
+        area_topics = [t for t in (WING_AREA_MEASURED, WING_AREA_SETPOINT) if t in bag.topics]
+        raw = _read_window(bag, [*REQUIRED, *pressure_topics, *area_topics], span, start, end)
     series = _series(raw, path)
+    area = series["area"] if "measured" in series["area"].signals else None
     return Stages(series["span"], series["wing"], series[JOINTS_TARGET], series["pressure"],
-                  series[JOINTS_STATE], start)
+                  series[JOINTS_STATE], start, area)
 
 
 def fit_sine(t: np.ndarray, v: np.ndarray) -> SineFit:
@@ -259,11 +277,26 @@ def _panel(ax: Axes, series: Series, scale: float, ylabel: str, title: str) -> N
     ax.grid(alpha=0.3)
 
 
+def _area_panel(ax: Axes, area: Series) -> None:
+    """(f): the measured area, and each requested area held until the next one (to the window's end)."""
+    t, v = area.signals["measured"]
+    ax.plot(t, v, color="C0", linewidth=1.0, label="measured")
+    if "requested" in area.signals:
+        rt, rv = area.signals["requested"]
+        ax.step(np.append(rt, t[-1]), np.append(rv, rv[-1]), where="post", color="C3", linewidth=1.0,
+                linestyle="--", label="requested")
+    ax.set_ylabel("area [m^2]")
+    ax.set_title("(f) wing area", loc="left", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+
+
 def plot(stages: Stages, out: str | Path, dpi: int = 150) -> None:
-    """Write the five stacked panels of Fig 15 to ``out`` (format from the suffix)."""
-    fig = Figure(figsize=(7.0, 10.0), constrained_layout=True)
+    """Write the stacked panels of Fig 15 (five, six with the area) to ``out`` (format from the suffix)."""
+    rows = 5 if stages.area is None else 6
+    fig = Figure(figsize=(7.0, 2.0 * rows), constrained_layout=True)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(5, 1, sharex=True)
+    axes = fig.subplots(rows, 1, sharex=True)
     _panel(axes[0], stages.span, 1.0, "span [%]", "(a) span command")
     y_t, y_v = stages.wing.signals["y3"]
     axes[1].plot(y_t, y_v * 1e3, color="C0", linewidth=1.0)
@@ -277,6 +310,8 @@ def plot(stages: Stages, out: str | Path, dpi: int = 150) -> None:
     _panel(axes[2], stages.targets, math.degrees(1.0), "angle [deg]", "(c) IK joint targets")
     _panel(axes[3], stages.pressures, 1 / PA_PER_BAR, "pressure [bar abs]", "(d) PAM pressures")
     _panel(axes[4], stages.measured, math.degrees(1.0), "angle [deg]", "(e) measured joint angles")
-    axes[4].set_xlabel("time [s]")
+    if stages.area is not None:
+        _area_panel(axes[5], stages.area)
+    axes[-1].set_xlabel("time [s]")
     fig.savefig(out, dpi=dpi)
 

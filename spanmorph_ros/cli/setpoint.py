@@ -3,7 +3,9 @@
 ``spanmorph setpoint 60`` checks 60 % against the span domain (``span_map`` of ``--config``, by
 default the rig's default config when it exists, else the built-in defaults), waits up to
 ``--timeout`` s for a subscriber of ``/span/setpoint``, publishes the value once, waits for its
-acknowledgement and exits.
+acknowledgement and exits. ``spanmorph setpoint --area 0.11`` does the same with a wing area
+[m^2] on ``/wing/area/setpoint``, checked against the areas the span domain reaches (``wing_area``
+of the same config, :mod:`spanmorph_ros.core.planform`).
 
 ``spanmorph setpoint --profile sine --offset 50 --amplitude 20 --omega 0.5`` sets the given
 ``profile.*`` parameters of ``--node`` (default span_command) in one call of its
@@ -25,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from spanmorph_ros.cli import UsageError, number, pathname
-from spanmorph_ros.cli.map import load_params, parse_span, span_error
+from spanmorph_ros.cli.map import load_params, load_planform, parse_span, span_error, span_of_area
 from spanmorph_ros.core.config import iter_specs
 from spanmorph_ros.core.mapping import SpanDomainError, domain_span
 from spanmorph_ros.core.profiles import ProfileParams
@@ -48,6 +50,8 @@ def register(subparsers: Any) -> None:
         description=__doc__.splitlines()[0])
     parser.add_argument("value", metavar="SPAN", nargs="?",
                         help="span setpoint in %% of the maximum semi-span")
+    parser.add_argument("--area", metavar="M2", help="instead of SPAN: a wing area setpoint of the semi-span "
+                        "[m^2]")
     group = parser.add_argument_group("profile (sets span_command's profile.* parameters)")
     for name, hint, _default, spec in iter_specs(ProfileParams):
         text = spec.doc.replace("%", "%%") + (f"; {spec.describe_range().replace('%', '%%')}"
@@ -74,13 +78,26 @@ def _profile_changes(args: argparse.Namespace) -> dict[str, Any]:
     return {name: getattr(args, name) for name in names if getattr(args, name) is not None}
 
 
-def _checked_span(text: str, config: Path | None) -> float:
+def _config(config: Path | None) -> Path | None:
+    """``config``, or the rig's default config when it exists, else None (the built-in defaults)."""
     if config is None:
         from spanmorph_ros.config_files import default_config
 
         config = default_config()
         config = config if config.is_file() else None
-    mapping, _ = load_params(config, None)
+    return config
+
+
+def _checked_area(text: str, config: Path | None) -> float:
+    config = _config(config)
+    mapping, kinematics = load_params(config, None)
+    wing = load_planform(config, mapping, kinematics)
+    span_of_area(text, wing)  # the check: a UsageError naming the reachable areas
+    return float(text)
+
+
+def _checked_span(text: str, config: Path | None) -> float:
+    mapping, _ = load_params(_config(config), None)
     value = parse_span(text, mapping)
     try:
         domain_span(value, dataclasses.replace(mapping, out_of_domain="error"))
@@ -110,9 +127,10 @@ def _node_name(text: str) -> str:
 def run(args: argparse.Namespace) -> int:
     """Publish the setpoint or set the profile; see the module doc for the exit codes."""
     changes = _profile_changes(args)
-    if (args.value is None) == (not changes):
-        raise UsageError("give either a SPAN value or profile options (--profile, --offset, ...)")
+    if [args.value is not None, args.area is not None, bool(changes)].count(True) != 1:
+        raise UsageError("give one of a SPAN value, --area or profile options (--profile, --offset, ...)")
     span = _checked_span(args.value, args.config) if args.value is not None else None
+    area = _checked_area(args.area, args.config) if args.area is not None else None
     target = _node_name(args.node)
     import rclpy
 
@@ -122,7 +140,9 @@ def run(args: argparse.Namespace) -> int:
     node = rclpy.create_node(f"spanmorph_setpoint_{os.getpid()}", start_parameter_services=False)
     try:
         if span is not None:
-            return _publish(node, span, args.timeout)
+            return _publish(node, target, span, args.timeout)
+        if area is not None:
+            return _publish(node, target, area, args.timeout, area=True)
         return _set_profile(node, target, changes, args.timeout)
     finally:
         node.destroy_node()
@@ -134,25 +154,36 @@ def _fail(message: str) -> int:
     return 1
 
 
-def _publish(node: Any, span: float, timeout: float) -> int:
+def _publish(node: Any, target: str, value: float, timeout: float, area: bool = False) -> int:
+    """Publish ``value``: a span [%] on /span/setpoint, or with ``area`` an area [m^2] on
+    /wing/area/setpoint, once ``target`` (span_command) and every other subscriber discovered is matched:
+    a recorder matched first must not let the value go out before span_command has it."""
     from rclpy.duration import Duration
     from std_msgs.msg import Float64
 
-    from spanmorph_ros.ros.topics import SPAN_SETPOINT
+    from spanmorph_ros.ros.topics import SPAN_SETPOINT, WING_AREA_SETPOINT
 
-    pub = node.create_publisher(Float64, SPAN_SETPOINT, 10)
+    topic, unit = (WING_AREA_SETPOINT, "m^2") if area else (SPAN_SETPOINT, "%")
+    pub = node.create_publisher(Float64, topic, 10)
     deadline = time.monotonic() + timeout
-    while pub.get_subscription_count() == 0:
+    while not _matched(node, pub, topic, target):
         if time.monotonic() >= deadline:
-            return _fail(f"no subscriber on {SPAN_SETPOINT} after {timeout:g} s: is span_command running "
+            return _fail(f"no subscriber {target} on {topic} after {timeout:g} s: is it running "
                          f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})?")
         time.sleep(0.01)
-    pub.publish(Float64(data=span))
+    pub.publish(Float64(data=value))
     if not pub.wait_for_all_acked(Duration(seconds=timeout)):  # its own budget: discovery may be slow
-        return _fail(f"{SPAN_SETPOINT}: the setpoint was not acknowledged within {timeout:g} s")
+        return _fail(f"{topic}: the setpoint was not acknowledged within {timeout:g} s")
     count = pub.get_subscription_count()
-    print(f"published {span:g} % on {SPAN_SETPOINT} ({count} subscriber{'s' if count > 1 else ''})")
+    print(f"published {value:g} {unit} on {topic} ({count} subscriber{'s' if count > 1 else ''})")
     return 0
+
+
+def _matched(node: Any, pub: Any, topic: str, target: str) -> bool:
+    """Whether ``target`` subscribes to ``topic`` and ``pub`` is matched with every subscriber discovered."""
+    infos = node.get_subscriptions_info_by_topic(topic)
+    names = {f"{i.node_namespace.rstrip('/')}/{i.node_name}".lstrip("/") for i in infos}
+    return target in names and pub.get_subscription_count() >= len(infos)
 
 
 def _set_profile(node: Any, target: str, changes: dict[str, Any], timeout: float) -> int:

@@ -142,6 +142,7 @@ BUILTINS = (
 
 _MAPPING = Group("spanmorph_ros.core.mapping:MappingParams", "span_map.")
 _GEOMETRY = Group("spanmorph_ros.core.kinematics:KinematicsParams", "geometry.")
+_PLANFORM = Group("spanmorph_ros.core.planform:PlanformParams", "wing_area.")
 _DAC = Group("spanmorph_ros.core.dac:DacParams", "dac.")
 _JOINT = Param("joint", str, Spec("the joint this controller drives (read-only)", choices=ACTIVE_JOINTS), "")
 _LOCKSTEP = Param("lockstep", bool, Spec(LOCKSTEP_DOC), False)
@@ -161,12 +162,15 @@ NODE_PARAMETERS: dict[str, NodeParameters] = {
         "limits": Group("spanmorph_ros.core.profiles:RateLimits"),
         "command": Group("spanmorph_ros.nodes.span_command:SpanCommandParams"),
         "profile": Group("spanmorph_ros.core.profiles:ProfileParams", "profile."),
+        "geometry": _GEOMETRY,
+        "wing_area": _PLANFORM,
     }, singles={"lockstep": _LOCKSTEP}),
     "avian_mapping": NodeParameters({"span_map": _MAPPING, "geometry": _GEOMETRY}),
     "inverse_kinematics": NodeParameters({
         "ik": Group("spanmorph_ros.nodes.inverse_kinematics:InverseKinematicsParams"),
         "geometry": _GEOMETRY,
         "span_map": _MAPPING,
+        "wing_area": _PLANFORM,
     }),
     "joint_pid": NodeParameters({
         "pid": Group("spanmorph_ros.core.pid:PidParams", "pid."),

@@ -16,10 +16,12 @@ FK (while ``/wing/measured`` has a reader, at most ``fk_rate`` times per second 
 stamps; 0: every state): each JointState on ``/joints/state`` (by joint name;
 without a ``wrist`` entry the linked modes take wrist = elbow) gives the measured tip pose and span
 (x3 / span_map.x_max) on ``/wing/measured`` (WingTarget with the state's header, reachable true,
-clamped false).
+clamped false). While ``/wing/area/measured`` has a reader, the same state also gives the area of
+the measured pose there (std_msgs/Float64 [m^2], :mod:`spanmorph_ros.core.planform`, section
+``wing_area``), in the same callback as /wing/measured, so the two share their receive times.
 
 Parameters: ``unreachable_policy``, ``fk_rate``, ``geometry.*`` (:class:`KinematicsParams`), ``span_map.*``
-(:class:`MappingParams`, for x_max).
+(:class:`MappingParams`, for x_max), ``wing_area.*`` (:class:`PlanformParams`).
 """
 
 from __future__ import annotations
@@ -31,11 +33,13 @@ from typing import Any
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from spanmorph_msgs.msg import WingTarget
+from std_msgs.msg import Float64
 
 from spanmorph_ros.core.config import param
 from spanmorph_ros.core.joints import ALL_JOINTS, with_wrist
 from spanmorph_ros.core.kinematics import KinematicsParams, UnreachableError, forward, inverse
 from spanmorph_ros.core.mapping import MappingParams, span_from_x3
+from spanmorph_ros.core.planform import PlanformParams, planform
 from spanmorph_ros.ros.convert import MalformedJointState, check_joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
@@ -44,6 +48,7 @@ from spanmorph_ros.ros.topics import (
     JOINTS_STATE,
     JOINTS_TARGET,
     PUBLISH_DEPTH,
+    WING_AREA_MEASURED,
     WING_MEASURED,
     WING_TARGET,
 )
@@ -71,12 +76,19 @@ class InverseKinematics(Node):
         self._params = bind(self, InverseKinematicsParams)
         self._geometry = bind(self, KinematicsParams, "geometry.")
         self._mapping = bind(self, MappingParams, "span_map.")
+        self._planform = bind(self, PlanformParams, "wing_area.")
+        self._wing()  # a table that does not cover the span domain fails the start
         self._last_good: JointState | None = None
         self._last_fk: int | None = None  # stamp [ns] of the latest state measured
         self._joints_pub = self.create_publisher(JointState, JOINTS_TARGET, PUBLISH_DEPTH)
         self._measured_pub = self.create_publisher(WingTarget, WING_MEASURED, PUBLISH_DEPTH)
+        self._area_pub = self.create_publisher(Float64, WING_AREA_MEASURED, PUBLISH_DEPTH)
         self.create_subscription(WingTarget, WING_TARGET, self._on_target, 10)
         self.create_subscription(JointState, JOINTS_STATE, self._on_state, 10)
+
+    def _wing(self) -> Any:
+        """The planform of the current ``wing_area``, ``geometry`` and ``span_map`` (built once each)."""
+        return planform(self._planform.value, self._geometry.value, self._mapping.value)
 
     def _on_target(self, msg: WingTarget) -> None:
         policy = self._params.value.unreachable_policy
@@ -120,8 +132,9 @@ class InverseKinematics(Node):
         return elapsed < 0 or elapsed >= 0.75e9 / rate
 
     def _on_state(self, msg: JointState) -> None:
-        if not self._measured_pub.get_subscription_count():
-            return  # no reader of /wing/measured: nothing to compute
+        measured, area = self._measured_pub.get_subscription_count(), self._area_pub.get_subscription_count()
+        if not measured and not area:
+            return  # no reader of /wing/measured or the area: nothing to compute
         if not self._fk_due(stamp_ns(msg.header.stamp)):
             return
         geometry = self._geometry.value
@@ -147,7 +160,10 @@ class InverseKinematics(Node):
         out = WingTarget(span_pct=span_from_x3(tip.x3, self._mapping.value), x3=tip.x3, y3=tip.y3,
                          theta3=tip.theta3, ik_mode=geometry.ik_mode, reachable=True, clamped=False)
         out.header = msg.header
-        self._measured_pub.publish(out)
+        if measured:
+            self._measured_pub.publish(out)
+        if area:
+            self._area_pub.publish(Float64(data=self._wing().area((shoulder, elbow, wrist))))
         self._last_fk = stamp_ns(msg.header.stamp)
         self._health.set("fk", OK, "measuring", {"span_pct": out.span_pct})
 

@@ -16,6 +16,12 @@ start-up handshake) publishes the same command again.
 ``profile.kind`` and ``profile.offset``, so the parameters always tell what runs. NaN, inf and
 out-of-domain setpoints are refused (logged, ERROR on ``/diagnostics``) and the running profile is
 kept; with ``span_map.out_of_domain: clamp`` an out-of-domain setpoint is saturated instead (WARN).
+``/wing/area/setpoint`` (std_msgs/Float64, m^2 of the semi-span) and ``/wing/area/setpoint_pct``
+(% of the fully extended area) do the same with the span whose pose has that area
+(:mod:`spanmorph_ros.core.planform`, section ``wing_area``, with ``geometry`` and ``span_map``); an
+area the span domain cannot reach, NaN or inf is refused the same way (ERROR, profile kept), and
+so is every area where the planform has no inverse (an area that does not rise with the span, as
+in the ``general_3r`` and ``paper_literal`` IK modes).
 A ``profile.*`` change that would leave the domain, or names a missing or malformed CSV table,
 is rejected with the reason. If the clock goes back (a simulation restarted), the profile restarts.
 """
@@ -35,13 +41,22 @@ from std_msgs.msg import Float64
 
 from spanmorph_ros.config_files import config_dir
 from spanmorph_ros.core.config import ConfigError, build, param, to_flat, unflatten
+from spanmorph_ros.core.kinematics import KinematicsParams
 from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, domain_span
+from spanmorph_ros.core.planform import AreaRangeError, PlanformParams, planform
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, SpanProfile, make_profile
 from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind, declare_lockstep
 from spanmorph_ros.ros.runner import run
-from spanmorph_ros.ros.topics import PUBLISH_DEPTH, RIG_RAW, SPAN_COMMAND, SPAN_SETPOINT
+from spanmorph_ros.ros.topics import (
+    PUBLISH_DEPTH,
+    RIG_RAW,
+    SPAN_COMMAND,
+    SPAN_SETPOINT,
+    WING_AREA_SETPOINT,
+    WING_AREA_SETPOINT_PCT,
+)
 
 __all__ = ["NODE_CLASS", "PROFILE_PREFIX", "SpanCommand", "SpanCommandParams", "main"]
 
@@ -67,6 +82,8 @@ class SpanCommand(Node):
         super().__init__("span_command", **kwargs)
         self._health = Health(self)
         self._mapping = bind(self, MappingParams, "span_map.")
+        self._geometry = bind(self, KinematicsParams, "geometry.")
+        self._planform = bind(self, PlanformParams, "wing_area.")
         self._limits = bind(self, RateLimits, on_change=self._set_limits)
         self._params = bind(self, SpanCommandParams, on_change=self._set_rate)
         self._profile_params = bind(self, ProfileParams, PROFILE_PREFIX, on_change=self._start_profile)
@@ -78,6 +95,8 @@ class SpanCommand(Node):
         self._pub = self.create_publisher(SpanCommandMsg, SPAN_COMMAND, PUBLISH_DEPTH)
         self._last_msg: SpanCommandMsg | None = None
         self.create_subscription(Float64, SPAN_SETPOINT, self._on_setpoint, 10)
+        self.create_subscription(Float64, WING_AREA_SETPOINT, self._on_area_m2, 10)
+        self.create_subscription(Float64, WING_AREA_SETPOINT_PCT, self._on_area_pct, 10)
         self._timer = None
         if declare_lockstep(self):
             self.create_subscription(RawSample, RIG_RAW, self._on_sample, 10)
@@ -121,6 +140,29 @@ class SpanCommand(Node):
         if self._timer is not None:
             self._timer.timer_period_ns = round(1e9 / params.publish_rate)
 
+    def _wing(self) -> Any:
+        """The planform of the current ``wing_area``, ``geometry`` and ``span_map`` (built once each)."""
+        return planform(self._planform.value, self._geometry.value, self._mapping.value)
+
+    def _on_area_m2(self, msg: Float64) -> None:
+        self._on_area(msg.data, msg.data)
+
+    def _on_area_pct(self, msg: Float64) -> None:
+        self._on_area(self._wing().area_of_pct(msg.data), msg.data, "%")
+
+    def _on_area(self, area: float, given: float, unit: str = "m^2") -> None:
+        """An area setpoint [m^2] (``given`` in ``unit``): hold the span whose pose has it."""
+        try:
+            span = self._wing().span_of_area(area)
+        except (AreaRangeError, ConfigError) as exc:
+            kind = self._profile.params.kind
+            self.get_logger().error(f"area setpoint {given:g} {unit} refused: {exc}; keeping the {kind} "
+                                    "profile")
+            self._health.set("setpoint", ERROR, f"refused: {exc}", {"refused_area": f"{given:g} {unit}",
+                                                                   "profile": kind})
+            return
+        self._hold(span, f"area {given:g} {unit}: span {span:.3f} %")
+
     def _on_setpoint(self, msg: Float64) -> None:
         kind = self._profile.params.kind
         try:
@@ -129,15 +171,19 @@ class SpanCommand(Node):
             self.get_logger().error(f"setpoint refused: {exc}; keeping the {kind} profile")
             self._health.set("setpoint", ERROR, f"refused: {exc}", {"refused_pct": msg.data, "profile": kind})
             return
-        result = self.set_parameters_atomically([Parameter(PROFILE_PREFIX + "kind", value="hold"),
-                                                 Parameter(PROFILE_PREFIX + "offset", value=hold)])
-        if not result.successful:
-            self.get_logger().error(f"setpoint {msg.data:g} % refused: {result.reason}")
-            self._health.set("setpoint", ERROR, f"refused: {result.reason}", {"refused_pct": msg.data})
-        elif hold != msg.data:
+        if self._hold(hold, f"setpoint {msg.data:g} %") and hold != msg.data:
             self.get_logger().warning(f"setpoint {msg.data:g} % saturated to {hold:g} %")
             self._health.set("setpoint", WARN, f"setpoint {msg.data:g} % saturated to the domain",
                              {"requested_pct": msg.data, "hold_pct": hold})
+
+    def _hold(self, span: float, what: str) -> bool:
+        """Switch the profile to ``hold`` at ``span`` [%] (``what`` names the request); whether it did."""
+        result = self.set_parameters_atomically([Parameter(PROFILE_PREFIX + "kind", value="hold"),
+                                                 Parameter(PROFILE_PREFIX + "offset", value=span)])
+        if not result.successful:
+            self.get_logger().error(f"{what} refused: {result.reason}")
+            self._health.set("setpoint", ERROR, f"refused: {result.reason}", {"refused_pct": span})
+        return bool(result.successful)
 
     def _on_sample(self, msg: RawSample) -> None:
         """Lockstep: one tick per plant sample, at its stamp; a repeated stamp repeats the command."""

@@ -6,13 +6,16 @@ the muscle name ("shoulder_A", ...). All units SI and radians (REP 103).
 
 __all__ = ["CLOCK", "DIAGNOSTICS", "JOINTS_STATE", "JOINTS_TARGET", "PID_STATE", "PUBLISH_DEPTH",
            "RIG_PRESSURE", "RIG_RAW", "RIG_SUPPLY",
-           "SPAN_COMMAND", "SPAN_SETPOINT", "VALVE_COMMAND", "WING_MEASURED",
-           "WING_TARGET"]
+           "SPAN_COMMAND", "SPAN_SETPOINT", "VALVE_COMMAND", "WING_AREA_MEASURED", "WING_AREA_SETPOINT",
+           "WING_AREA_SETPOINT_PCT", "WING_MEASURED", "WING_TARGET"]
 
 SPAN_SETPOINT = "/span/setpoint"  # std_msgs/Float64, % of max span, from users / CLI
 SPAN_COMMAND = "/span/command"  # spanmorph_msgs/SpanCommand, % of max span, rate-limited, fixed rate
 WING_TARGET = "/wing/target"  # spanmorph_msgs/WingTarget, tip target from eqs 18-19
 WING_MEASURED = "/wing/measured"  # spanmorph_msgs/WingTarget, FK of the measured joint angles
+WING_AREA_SETPOINT = "/wing/area/setpoint"  # std_msgs/Float64, semi-span wing area [m^2], from users / CLI
+WING_AREA_SETPOINT_PCT = "/wing/area/setpoint_pct"  # std_msgs/Float64, % of the fully extended area
+WING_AREA_MEASURED = "/wing/area/measured"  # std_msgs/Float64 [m^2], the area of the measured pose
 JOINTS_TARGET = "/joints/target"  # sensor_msgs/JointState, IK output [rad]
 JOINTS_STATE = "/joints/state"  # sensor_msgs/JointState, calibrated potentiometers [rad, rad/s]
 VALVE_COMMAND = "/valve/{joint}/command"  # spanmorph_msgs/ValveCommand [V, DAC counts]

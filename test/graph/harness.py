@@ -170,7 +170,13 @@ class Probe:
         return self.reported(name, since, level, where, prefix)[0]
 
     def close(self) -> None:
-        """Stop the executor and destroy the probe's node (the nodes under test are the caller's)."""
+        """Stop the executor and destroy the probe's node (the nodes under test are the caller's).
+
+        Every node leaves the executor before it is shut down and the node destroyed: a node destroyed
+        while an executor still holds it can crash rcl (one segfault in ``destroy_node`` here, Jazzy;
+        ros2/rclpy#260 and #663 are the same class of bug)."""
+        for node in (self.node, *self.nodes):
+            self.executor.remove_node(node)
         self.executor.shutdown()
         self.node.destroy_node()
 

@@ -14,6 +14,9 @@ Tolerances (justified by the rig, not tuned to pass):
   also waits for the rig's start-up from rest (measured by the end of the first 1 s settled window,
   minus that window). SETTLE is the bound from before the calibration, when the first step took
   5.3-6.6 s. The test takes 1 s more than SETTLE: the settled window is 1 s long.
+- AREA_TOL = 1 % of the area requested: over 40-59 % of span the area rises 0.00054-0.00070 m^2
+  per % of span (core/planform.py's default planform), so SPAN_TOL is 0.6-0.7 % of the area; the
+  measured area comes from both measured joints, not the span alone, hence the margin.
 - 200 ms for the watchdog is the issue's figure (watchdog timeout 100 ms + a 50 Hz check + latency).
 """
 
@@ -34,12 +37,17 @@ from spanmorph_msgs.msg import PidState, SpanCommand, ValveCommand, WingTarget
 from std_msgs.msg import Float64
 
 from spanmorph_ros.config_files import default_config
+from spanmorph_ros.core.config import build, read_ros_params
+from spanmorph_ros.core.kinematics import KinematicsParams
+from spanmorph_ros.core.mapping import MappingParams
 from spanmorph_ros.core.pid import PidParams
+from spanmorph_ros.core.planform import Planform, PlanformParams, planform
 from spanmorph_ros.graph import Supervisor, build_graph, rig_graph
 from spanmorph_ros.ros import dds
 from spanmorph_ros.ros.convert import stamp_ns
 
 SPAN_TOL = 1.0
+AREA_TOL = 0.01  # of the area requested
 SETTLE = 8.0
 WALL_TIMEOUT = 120.0  # s: waiting for a lockstep run; load stretches it, and it judges nothing
 CONFIG = default_config()
@@ -67,6 +75,7 @@ class Listener(Probe):
         self.state_stamp = 0.0  # its header stamp [s]
         self.state_lag = 0.0  # its receive time here minus its stamp [s] (both wall clock)
         self.pid: deque[tuple[float, float, float]] = deque(maxlen=4000)
+        self.area: deque[float] = deque(maxlen=2000)  # /wing/area/measured [m^2]
         self.subscribe(WingTarget, "/wing/measured", lambda m: self.span.append(
             (time.monotonic(), _seconds(m.header.stamp), m.span_pct)), 50)
         self.subscribe(SpanCommand, "/span/command", lambda m: self.commands.append(
@@ -79,7 +88,9 @@ class Listener(Probe):
         # As deep as the publisher's history (PUBLISH_DEPTH): a lagging probe misses no PID step, which
         # the I-term identity of the retuning test needs (it reads consecutive steps).
         self.subscribe(PidState, "/pid/shoulder/state", self._pid, 1000)
+        self.subscribe(Float64, "/wing/area/measured", lambda m: self.area.append(m.data), 50)
         self.setpoint = self.publisher(Float64, "/span/setpoint")
+        self.area_setpoint = self.publisher(Float64, "/wing/area/setpoint")
         self.params = self.node.create_client(SetParameters, "/joint_pid_shoulder/set_parameters")
 
     def _pid(self, msg: PidState) -> None:
@@ -109,6 +120,14 @@ class Listener(Probe):
         now = self.span[-1][key] if sim and self.span else time.monotonic()
         recent = [p[2] for p in self.span if p[key] >= now - window and p[key] >= since]
         return len(recent) >= 10 and all(abs(s - target) <= SPAN_TOL for s in recent)
+
+
+def _planform() -> Planform:
+    """The planform of the rig YAML's ``/**`` sections, as span_command builds it."""
+    tree = read_ros_params(CONFIG)
+    return planform(build(PlanformParams, tree["wing_area"], prefix="wing_area."),
+                    build(KinematicsParams, tree["geometry"], prefix="geometry."),
+                    build(MappingParams, tree["span_map"], prefix="span_map."))
 
 
 def _start(tmp_path_factory, specs, files, name: str):
@@ -153,6 +172,24 @@ def test_measured_span_settles_at_44_then_56_in_sim_time(lockstep_graph):
         assert g.poll(lambda target=target, t0=t0: g.settled(target, t0, sim=True), WALL_TIMEOUT), (
             f"span did not settle at {target} %: last {[round(p[2], 2) for p in list(g.span)[-10:]]}")
         assert g.span[-1][1] - t0 <= SETTLE + 1.0
+
+
+def test_an_area_setpoint_is_tracked_through_the_span_in_sim_time(lockstep_graph):
+    _sup, _children, g = lockstep_graph
+    wing = _planform()
+    area = wing.area_of_span(48.0)  # inside the spans the calibrated twin can hold (40-59 %)
+    span = wing.span_of_area(area)
+    assert g.poll(lambda: len(g.commands) > 0, WALL_TIMEOUT)
+    held = g.commands[-1][1]
+    g.wait_matched([g.area_setpoint], timeout=10.0, what="span_command")
+    g.area_setpoint.publish(Float64(data=area))
+    assert g.poll(lambda: g.commands[-1][1] != held, WALL_TIMEOUT)
+    t0 = max(stamp for stamp, value in g.commands if value == held)
+    assert g.poll(lambda: g.settled(span, t0, sim=True), WALL_TIMEOUT), (
+        f"span did not settle at {span:.2f} %: last {[round(p[2], 2) for p in list(g.span)[-10:]]}")
+    g.spin_for(0.5)
+    measured = list(g.area)[-20:]
+    assert len(measured) == 20 and all(abs(a - area) <= AREA_TOL * area for a in measured), (area, measured)
 
 
 def test_lost_feedback_centres_the_valves_then_control_resumes(graph):

@@ -74,15 +74,33 @@ def test_a_node_without_the_parameter_is_named_with_the_parameter(ros):
 
 def test_a_value_and_profile_options_do_not_mix():
     done = setpoint("50", "--offset", "40")
-    assert done.returncode == 2 and "either a SPAN value or profile options" in done.stderr
+    assert done.returncode == 2 and "give one of a SPAN value, --area or profile options" in done.stderr
 
 
 def test_nobody_listening_is_a_clear_failure():
     env = {**os.environ, "ROS_DOMAIN_ID": str(101 + int(os.environ["ROS_DOMAIN_ID"]) % 100)}  # an empty graph
     done = setpoint("50", "--timeout", "0.3", env=env)
-    assert done.returncode == 1 and "no subscriber on /span/setpoint after 0.3 s" in done.stderr
+    assert done.returncode == 1 and "no subscriber span_command on /span/setpoint after 0.3 s" in done.stderr
     done = setpoint("--profile", "hold", "--node", "nobody", "--timeout", "0.3", env=env)
     assert done.returncode == 1 and "no service /nobody/set_parameters_atomically after 0.3 s" in done.stderr
+
+
+def test_another_subscriber_is_not_span_command(ros):
+    """A recorder (here a probe) subscribed first must not let the setpoint out before span_command has it."""
+    from std_msgs.msg import Float64
+
+    probe = Probe("not_span_command", diagnostics=False, spin_timeout=0.05)
+    probe.subscribe(Float64, "/wing/area/setpoint", lambda _m: None, 10)
+    done = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.cli", "setpoint", "--area", "0.1",
+                             "--timeout", "2"], stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        probe.spin_until(lambda: done.poll() is not None, timeout=30.0, what="spanmorph setpoint finished")
+        assert done.returncode == 1
+        assert "no subscriber span_command on /wing/area/setpoint after 2 s" in done.stderr.read()
+    finally:
+        stop(done, signal.SIGKILL, group=True)
+        done.stderr.close()
+        probe.close()
 
 
 @pytest.fixture()

@@ -29,6 +29,7 @@ from spanmorph_ros.core import kinematics
 from spanmorph_ros.core.config import ConfigError
 from spanmorph_ros.core.kinematics import KinematicsParams
 from spanmorph_ros.core.mapping import MappingParams, span_to_joints, span_to_mode_tip, span_to_tip
+from spanmorph_ros.core.planform import PlanformParams, planform
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, make_profile
 from spanmorph_ros.graph import NodeSpec, Supervisor
 from spanmorph_ros.graph.description import rig_graph
@@ -114,6 +115,58 @@ def test_span_command_refuses_bad_setpoints_and_keeps_the_last_good(ros):
     probe.wait_reported("span_command: setpoint", level=WARN,
                         where=says("saturated to the domain"), timeout=WAIT)
     probe.spin_until(lambda: commands[-1].span_pct == 75.0, WAIT)
+    node.destroy_node()
+
+
+def test_span_command_holds_the_span_of_an_area_and_refuses_areas_out_of_reach(ros):
+    node = SpanCommand(parameter_overrides=params(max_extension_rate=1000.0, max_retraction_rate=1000.0))
+    probe, commands, area = SpanProbe.connected(node, listen=(SpanCommandMsg, "/span/command"),
+                                                publish=(Float64, "/wing/area/setpoint"))
+    percent = probe.publisher(Float64, "/wing/area/setpoint_pct")
+    probe.connect()
+    wing = planform(PlanformParams(), KinematicsParams(), MappingParams())
+    for given, pub, m2 in [(0.11, area, 0.11), (70.0, percent, 0.7 * 0.1426)]:
+        pub.publish(Float64(data=given))
+        span = wing.span_of_area(m2)
+        holds = lambda s=span: bool(commands) and commands[-1].span_pct == pytest.approx(s, abs=1e-6)
+        probe.spin_until(holds, WAIT)
+        assert wing.area_of_span(node.get_parameter("profile.offset").value) == pytest.approx(m2, abs=1e-9)
+    held = node.get_parameter("profile.offset").value
+    beyond = "outside what the wing reaches"
+    cases = [(area, math.nan, "not a finite number"), (area, 0.2, beyond), (percent, 10.0, beyond)]
+    for pub, bad, why in cases:
+        probe.statuses.clear()
+        pub.publish(Float64(data=bad))
+        message = probe.wait_reported("span_command: setpoint", level=ERROR, where=says(why),
+                                      timeout=WAIT).message
+        assert "refused" in message and "allowed [0.0893, 0.1216] m^2" in message
+        assert node.get_parameter("profile.offset").value == held
+    node.destroy_node()
+
+
+def test_span_command_refuses_areas_where_the_planform_has_no_inverse(ros):
+    node = SpanCommand(parameter_overrides=params(**{"geometry.ik_mode": "general_3r"}))
+    probe, _commands, area = SpanProbe.connected(node, listen=(SpanCommandMsg, "/span/command"),
+                                                 publish=(Float64, "/wing/area/setpoint"))
+    held = node.get_parameter("profile.offset").value
+    area.publish(Float64(data=0.1))
+    message = probe.wait_reported("span_command: setpoint", level=ERROR, where=says("no single span"),
+                                  timeout=WAIT).message
+    assert "refused" in message and "ik_mode general_3r" in message
+    assert node.get_parameter("profile.offset").value == held
+    node.destroy_node()
+
+
+def test_inverse_kinematics_publishes_the_area_of_the_measured_pose(ros):
+    node = InverseKinematics()
+    probe, _, state = SpanProbe.connected(node, listen=(Float64, "/wing/area/measured"),
+                                          publish=(JointState, "/joints/state"))
+    wing = planform(PlanformParams(), KinematicsParams(), MappingParams())
+    for span in (30.0, 50.0, 70.0):
+        _tip, joints = span_to_joints(span, MappingParams(), KinematicsParams())
+        state.publish(JointState(name=["shoulder", "elbow"], position=list(joints.angles[:2])))
+        measured = probe.next_message("/wing/area/measured").data
+        assert measured == pytest.approx(wing.area_of_span(span), abs=1e-12)
     node.destroy_node()
 
 

@@ -41,12 +41,16 @@ def _span(t: float, value: float, typename: str) -> bytes:
 
 
 def write_fig15_bag(path: Path, seconds: float = 37.7, step_target: bool = False,
-                    skip: tuple[str, ...] = (), span_type: str = "spanmorph_msgs/msg/SpanCommand") -> Path:
-    """50 Hz of every Fig 15 topic; measured = RATIO x target amplitude, lagging by LAG."""
+                    skip: tuple[str, ...] = (), span_type: str = "spanmorph_msgs/msg/SpanCommand",
+                    area: bool = False) -> Path:
+    """50 Hz of every Fig 15 topic; measured = RATIO x target amplitude, lagging by LAG. With ``area``
+    also /wing/area/measured (0.1 + 0.01 sin w t m^2) and two /wing/area/setpoint messages."""
     names = {"/span/command": span_type, "/wing/target": "spanmorph_msgs/msg/WingTarget",
              "/joints/target": "sensor_msgs/msg/JointState", "/joints/state": "sensor_msgs/msg/JointState",
              "/rig/pressure/shoulder_A": "sensor_msgs/msg/FluidPressure",
              "/rig/pressure/shoulder_B": "sensor_msgs/msg/FluidPressure"}
+    if area:
+        names |= dict.fromkeys(("/wing/area/measured", "/wing/area/setpoint"), "std_msgs/msg/Float64")
     with BagWriter(path) as w:
         ids = {n: w.add_topic(Topic(n, T.schema(t))) for n, t in names.items() if n not in skip}
 
@@ -70,6 +74,9 @@ def write_fig15_bag(path: Path, seconds: float = 37.7, step_target: bool = False
                 measured = {j: RATIO * a * math.sin(W * t - LAG) + c for j, (a, c) in TARGET.items()}
             put("/joints/target", stamp + 2, _joints(t, {**target, "wrist": 0.1}))
             put("/joints/state", stamp + 3, _joints(t, measured))
+            put("/wing/area/measured", stamp + 3, _msg("std_msgs/msg/Float64", 0.1 + 0.01 * s))
+            if k in (100, 1000):
+                put("/wing/area/setpoint", stamp, _msg("std_msgs/msg/Float64", 0.095 if k == 100 else 0.105))
             for i, muscle in enumerate(("shoulder_A", "shoulder_B")):
                 pa = 4e5 + (-1) ** i * 1e5 * s
                 put(f"/rig/pressure/{muscle}", stamp + 4 + i,
@@ -156,3 +163,17 @@ def test_empty_window_and_bad_output_folder(tmp_path, capsys):
     assert "no messages in the plotted window" in capsys.readouterr().err
     assert main(["plot", str(bag), "-o", str(tmp_path / "nodir" / "f.png")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_the_area_stage_comes_with_a_bag_that_has_the_measured_area(tmp_path):
+    without = load_stages(write_fig15_bag(tmp_path / "plain"))
+    assert without.area is None
+    stages = load_stages(write_fig15_bag(tmp_path / "area", area=True))
+    t, v = stages.area.signals["measured"]
+    assert len(t) == 1885
+    assert (v.min(), v.max()) == pytest.approx((0.09, 0.11), abs=1e-4)
+    rt, rv = stages.area.signals["requested"]
+    assert list(rt) == pytest.approx([2.0, 20.0], abs=1e-6) and list(rv) == [0.095, 0.105]
+    out = tmp_path / "fig.png"
+    assert main(["plot", str(tmp_path / "area"), "-o", str(out)]) == 0
+    assert out.stat().st_size > 0

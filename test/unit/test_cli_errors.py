@@ -49,7 +49,7 @@ CASES = [
     ('map-mode-empty', "map 50 --mode ''",
      "spanmorph map: error: --mode '' is not allowed; allowed one of coupled_xy, general_3r, paper_literal"),
     ('map-no-span', 'map',
-     'spanmorph map: error: the following arguments are required: SPAN'),
+     'spanmorph map: error: give either SPAN or --area'),
     # spanmorph experiment
     ('exp-cycles-1e9', 'experiment single-joint --cycles 1e9 --out {out}',
      'spanmorph experiment single-joint: error: argument --cycles: 1e9 is not in the allowed range '
@@ -161,6 +161,24 @@ CASES = [
     ('exp-kind-missing', 'experiment',
      'spanmorph experiment: error: the following arguments are required: KIND'),
     # spanmorph setpoint (refused before rclpy starts)
+    ('sp-area-beyond', 'setpoint --area 0.3',
+     'spanmorph setpoint: error: area 0.3 m^2 is outside what the wing reaches; allowed [0.0893, 0.1216] m^2 '
+     '(spans 25-75 %)'),
+    ('sp-area-nan', 'setpoint --area nan',
+     'spanmorph setpoint: error: area nan m^2 is not a finite number; allowed [0.0893, 0.1216] m^2 '
+     '(spans 25-75 %)'),
+    ('sp-area-text', 'setpoint --area big',
+     "spanmorph setpoint: error: --area 'big' is not a number; allowed [0.0893, 0.1216] m^2"),
+    ('sp-span-and-area', 'setpoint 50 --area 0.1',
+     'spanmorph setpoint: error: give one of a SPAN value, --area or profile options (--profile, --offset, '
+     '...)'),
+    ('map-area-small', 'map --area 0.05',
+     'spanmorph map: error: area 0.05 m^2 is outside what the wing reaches; allowed [0.0893, 0.1216] m^2 '
+     '(spans 25-75 %)'),
+    ('map-area-inf', 'map --area inf',
+     'spanmorph map: error: area inf m^2 is not a finite number; allowed [0.0893, 0.1216] m^2 (spans '
+     '25-75 %)'),
+    ('map-span-and-area', 'map 50 --area 0.1', 'spanmorph map: error: give either SPAN or --area'),
     ('sp-span-24.999999', 'setpoint 24.999999',
      'spanmorph setpoint: error: span 24.999999 % is outside the operating domain; allowed [25, 75] '
      '% of max span'),
@@ -173,9 +191,11 @@ CASES = [
     ('sp-span-empty', "setpoint ''",
      "spanmorph setpoint: error: SPAN '' is not a number; allowed [25, 75] % of max span"),
     ('sp-nothing', 'setpoint',
-     'spanmorph setpoint: error: give either a SPAN value or profile options (--profile, --offset, ...)'),
+     'spanmorph setpoint: error: give one of a SPAN value, --area or profile options (--profile, --offset, '
+     '...)'),
     ('sp-span-and-profile', 'setpoint 50 --offset 40',
-     'spanmorph setpoint: error: give either a SPAN value or profile options (--profile, --offset, ...)'),
+     'spanmorph setpoint: error: give one of a SPAN value, --area or profile options (--profile, --offset, '
+     '...)'),
     ('sp-timeout-nan', 'setpoint 50 --timeout nan',
      'spanmorph setpoint: error: argument --timeout: nan is not in the allowed range [0.01, 3600] s'),
     ('sp-timeout-negative', 'setpoint 50 --timeout -1',
@@ -397,6 +417,16 @@ CASES = [
     ('mcu-link-empty', "mcu-emulator --link ''",
      'spanmorph mcu-emulator: error: argument --link: an empty path is not allowed; give a file or '
      'folder name'),
+    # spanmorph experiment avian-rate
+    ('ar-rate-zero', 'experiment avian-rate --rates 0 --out {out}',
+     "spanmorph experiment: error: --rates '0': each must be in [0.01, 10000] %/s"),
+    ('ar-rate-text', 'experiment avian-rate --rates a --out {out}',
+     "spanmorph experiment: error: --rates 'a': expected comma-separated numbers in %/s"),
+    ('ar-from-out-of-domain', 'experiment avian-rate --from 10 --out {out}',
+     'spanmorph experiment: error: span 10 % is outside the operating domain; allowed [25, 75] % of max '
+     'span'),
+    ('ar-step-too-small', 'experiment avian-rate --from 50 --to 50.5 --out {out}',
+     'spanmorph experiment: error: --from 50 --to 50.5: at least 1 % of span apart'),
     # spanmorph calibrate pots
     ('calibrate-pots-no-backend', 'calibrate pots -o {out}',
      'spanmorph calibrate pots: error: one of the arguments --sim --serial is required'),

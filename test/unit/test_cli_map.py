@@ -11,7 +11,8 @@ import pytest
 from spanmorph_ros.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
-FIELDS = {"span_pct", "x3_mm", "y3_mm", "theta3_deg", "joints_deg", "clamped", "mode", "fk_error_mm"}
+FIELDS = {"span_pct", "x3_mm", "y3_mm", "theta3_deg", "joints_deg", "clamped", "mode", "fk_error_mm",
+          "area_m2"}
 
 
 def run_json(capsys, *argv):
@@ -126,3 +127,10 @@ def test_subprocess_entry_point():
     bad = subprocess.run([*command, "250"], cwd=ROOT, env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stdout == "" and bad.stderr.count("\n") == 1
     assert "allowed [25, 75] %" in bad.stderr
+
+
+def test_json_area_of_a_span_and_span_of_an_area(capsys):
+    assert run_json(capsys, "50")["area_m2"] == pytest.approx(0.103494, abs=1e-6)  # docs/model.md §3.1
+    data = run_json(capsys, "--area", "0.12")
+    assert data["area_m2"] == pytest.approx(0.12, abs=1e-9)
+    assert 50.0 < data["span_pct"] < 75.0 and set(data) == FIELDS
