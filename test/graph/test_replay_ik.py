@@ -11,8 +11,11 @@ The sim run is the rig graph in lockstep (build_graph's lockstep parameters, the
 plant step, stamped 10 ms ... 3 s of sim time, whatever the machine's load. The plant holds at its
 first step until both PIDs have answered it; the PIDs start once the recorder is subscribed to both
 topics, so the bag holds every step from the first. The replay (`spanmorph bag play`, not in
-lockstep) runs once that graph is stopped, at half the sim's pace from the last start-up repeat of
-the first step, on /replay/... names (player remap, IK remaps) in the test's own ROS domain.
+lockstep) runs once that graph is stopped, on /replay/... names (player remap, IK remaps) in the
+test's own ROS domain, from a copy of the joint states logged at their stamps (one per step): at
+half the sim's pace that is an even 50 Hz. The recording itself logs them in the lockstep graph's
+bursts (up to 20 in 0.1 s of the replay, 4x the mean); replayed as logged, a burst overran the IK's
+10-deep subscription and a quiet CI run lost 59 of the 300 poses.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.lockstep import Tally, parse_tally
 from spanmorph_ros.graph import NodeSpec, Supervisor, build_graph
 from spanmorph_ros.recording.reader import Bag
+from spanmorph_ros.recording.typestore import default_types
+from spanmorph_ros.recording.writer import BagWriter, Topic
 from spanmorph_ros.ros import dds
 
 DURATION_NS = 3_000_000_000  # sim time of the run
@@ -132,6 +137,19 @@ def _check_ik_by_fk(tips: dict[int, WingTarget], joints: dict[int, JointState], 
     assert worst <= TIP_TOL
 
 
+def _retime(bag: Bag, out, start: int) -> None:
+    """The bag's joint states, one per stamp (the last of the start-up repeats), logged at ``start``
+    plus their stamp [ns]: played back they come evenly spaced, at the sim's pace times the rate."""
+    types = default_types()
+    typename = bag.topics[TOPICS[0]].msgtype
+    by_stamp = {_stamp(types.deserialize(data, typename)): data
+                for _t, _log, data in bag.messages([TOPICS[0]])}
+    with BagWriter(out) as w:
+        topic = w.add_topic(Topic(TOPICS[0], types.schema(typename)))
+        for stamp in sorted(by_stamp):
+            w.write(topic, start + stamp, by_stamp[stamp])
+
+
 def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path, spawn):
     _record(tmp_path)
     bag = tmp_path / "sim"
@@ -142,6 +160,7 @@ def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path, spawn):
         tips = {_stamp(m): m for _topic, _t, m in b.decoded([IK_TOPICS[0]])}
         joint_targets = {_stamp(m): m for _topic, _t, m in b.decoded([IK_TOPICS[1]])}
         bag_start = b.start
+        _retime(b, tmp_path / "retimed", bag_start)
     states = {stamp for stamp, _t in logged}
     steps = list(range(STEP_NS, DURATION_NS + 1, STEP_NS))  # one per plant step, 300
     assert sorted(states) == steps
@@ -150,12 +169,6 @@ def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path, spawn):
     for stamp, (span, x3, y3, _theta3) in recorded.items():  # the FK direction, by the same route
         assert abs(_fk(*measured_by[stamp]) - complex(x3, y3)) <= TIP_TOL
         assert span == pytest.approx(x3 / 0.700 * 100.0, abs=1e-9)  # X_max = 700 mm
-    # Replayed from the last repeat of the first step (the start-up handshake repeats it), at half the
-    # sim's pace: the bag was recorded as fast as the lockstep graph ran, in bursts.
-    first = max(t for stamp, t in logged if stamp == STEP_NS)
-    last = max(t for stamp, t in logged if stamp == DURATION_NS)
-    offset = f"{(first - bag_start) // 1000 * 1e-6:.6f}"  # [s], rounded down: the first message is played
-    rate = f"{(last - first) / (DURATION_NS - STEP_NS) * REPLAY_PACE:.6g}"
 
     # A fresh IK node, fed only by the player: on names of their own (the recording graph is stopped,
     # and the test stays in its ROS domain).
@@ -176,9 +189,9 @@ def test_replayed_joint_states_reproduce_the_recorded_tip_pose(tmp_path, spawn):
         # Discovery is not symmetric: the IK's writer may match this reader a little after this reader
         # sees it, and what it publishes before that is lost. Give both sides time to match.
         listener.spin_for(1.0)
-        player = spawn([sys.executable, "-m", "spanmorph_ros.cli", "bag", "play", str(bag),
+        player = spawn([sys.executable, "-m", "spanmorph_ros.cli", "bag", "play", str(tmp_path / "retimed"),
                         "--topics", TOPICS[0], "--remap", f"{TOPICS[0]}:={REPLAYED_STATE}",
-                        "--start-offset", offset, "--rate", rate, "--wait-subscribers", "15"],
+                        "--rate", f"{REPLAY_PACE:g}", "--wait-subscribers", "15"],
                        "player", stdin=subprocess.DEVNULL)
         listener.poll(lambda: player.poll() is not None, 30.0 + DURATION_NS * 1e-9 / REPLAY_PACE)
         assert player.wait(timeout=5.0) == 0, (tmp_path / "player.log").read_text()[-2000:]
