@@ -4,7 +4,8 @@ Panels (time in s from the start of the window, on the bag's log times = receive
 (a) span command ``/span/command`` [% of max span] (``span_pct`` of spanmorph_msgs/SpanCommand, or
 ``data`` of the std_msgs/Float64 that bags of older versions carry); (b) dependent variables y3
 [mm] and theta3 [deg] from ``/wing/target``; (c) IK joint targets ``/joints/target`` [deg]; (d) PAM
-pressures ``/rig/pressure/*`` [bar absolute]; (e) measured joint angles ``/joints/state`` [deg];
+pressures ``/rig/pressure/*`` [bar absolute]; (e) measured joint angles ``/joints/state`` [deg] over
+their targets of (c), dashed;
 and, when the bag has ``/wing/area/measured``, (f) the wing area [m^2]: measured (the area of the
 measured pose) and requested (``/wing/area/setpoint``, held from each setpoint on).
 
@@ -277,6 +278,20 @@ def _panel(ax: Axes, series: Series, scale: float, ylabel: str, title: str) -> N
     ax.grid(alpha=0.3)
 
 
+def _measured_panel(ax: Axes, measured: Series, targets: Series) -> None:
+    """(e): each measured joint angle [deg], over its IK target of (c) dashed in the same colour, so the
+    measured swing reads against the demand's."""
+    for i, (name, (t, v)) in enumerate(measured.signals.items()):
+        ax.plot(t, np.degrees(v), color=f"C{i}", linewidth=1.0, label=name)
+        if name in targets.signals:
+            tt, tv = targets.signals[name]
+            ax.plot(tt, np.degrees(tv), color=f"C{i}", linewidth=0.8, linestyle="--", alpha=0.6)
+    ax.set_ylabel("angle [deg]")
+    ax.set_title("(e) measured joint angles (dashed: their IK targets)", loc="left", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", ncol=min(len(measured.signals), 4))
+    ax.grid(alpha=0.3)
+
+
 def _area_panel(ax: Axes, area: Series) -> None:
     """(f): the measured area, and each requested area held until the next one (to the window's end)."""
     t, v = area.signals["measured"]
@@ -309,7 +324,7 @@ def plot(stages: Stages, out: str | Path, dpi: int = 150) -> None:
     axes[1].grid(alpha=0.3)
     _panel(axes[2], stages.targets, math.degrees(1.0), "angle [deg]", "(c) IK joint targets")
     _panel(axes[3], stages.pressures, 1 / PA_PER_BAR, "pressure [bar abs]", "(d) PAM pressures")
-    _panel(axes[4], stages.measured, math.degrees(1.0), "angle [deg]", "(e) measured joint angles")
+    _measured_panel(axes[4], stages.measured, stages.targets)
     if stages.area is not None:
         _area_panel(axes[5], stages.area)
     axes[-1].set_xlabel("time [s]")

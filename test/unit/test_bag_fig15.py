@@ -147,6 +147,24 @@ def test_plot_cli_writes_the_figure_and_prints_tracking(tmp_path, capsys):
     assert "shoulder" in text and "elbow" in text and "sine fit" in text
 
 
+def test_the_measured_panel_draws_each_joint_over_its_target(tmp_path):
+    """Panel (e) holds each measured angle and, dashed in its colour, the IK target it tracks [deg]."""
+    from matplotlib.figure import Figure
+
+    from spanmorph_ros.analysis.fig15 import _measured_panel
+
+    stages = load_stages(write_fig15_bag(tmp_path / "b"), Fig15Options())
+    ax = Figure().subplots()
+    _measured_panel(ax, stages.measured, stages.targets)
+    lines = ax.get_lines()
+    assert len(lines) == 2 * len(stages.measured.signals)
+    for name, solid, dashed in zip(stages.measured.signals, lines[::2], lines[1::2], strict=True):
+        assert solid.get_label() == name and solid.get_linestyle() == "-"
+        assert dashed.get_linestyle() == "--" and dashed.get_color() == solid.get_color()
+        assert dashed.get_ydata() == pytest.approx(np.degrees(stages.targets.signals[name][1]))
+        assert solid.get_ydata() == pytest.approx(np.degrees(stages.measured.signals[name][1]))
+
+
 def test_missing_topics_are_named_in_one_line(tmp_path, capsys):
     bag = write_fig15_bag(tmp_path / "b", seconds=1.0, skip=("/wing/target", "/rig/pressure/shoulder_A",
                                                               "/rig/pressure/shoulder_B"))

@@ -13,7 +13,7 @@ from spanmorph_ros.cli import main
 from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.config import ConfigError, build
 from spanmorph_ros.core.plant.rig import load_plant_params
-from spanmorph_ros.core.sysid import Dataset, InsufficientDataError, Model, NyquistError, simulate
+from spanmorph_ros.core.sysid import Dataset, InsufficientDataError, Model, NyquistError, simulate, validate
 from spanmorph_ros.recording.errors import UnknownTopicError
 from spanmorph_ros.recording.typestore import default_types
 from spanmorph_ros.recording.writer import BagWriter, Topic
@@ -116,6 +116,47 @@ def test_low_band_models_over_predict_at_higher_frequencies(short):
     for band in ("0.1-1", "1-3"):
         for w in (5.0, 7.0, 10.0):
             assert result.validation[(band, w)].amplitude_error > 2.0, (band, w)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "+3.5 % on the calibrated shoulder (the 0.1-1 model +2.9 %): the stiff, pre-tensioned pair of "
+    "Figs 5 and 15 responds near first order; the extra roll-off above 3 rad/s is not modelled "
+    "(docs/plant.md)"))
+def test_the_1_to_3_rad_s_model_over_predicts_at_5_rad_s_by_about_half(short):
+    """Paper Fig 9: the 1-3 rad/s model over-predicts the 5 rad/s amplitude by about 50 % (30 % or more)."""
+    _, _, result = short
+    assert result.validation[("1-3", 5.0)].amplitude_error >= 30.0
+
+
+@pytest.fixture(scope="module")
+def slowest():
+    """The 0.1 rad/s record of the same bench (two cycles after 5 s: 131 s simulated)."""
+    options = build(sweep.SweepOptions, {**SHORT, "freqs": [0.1]})
+    params = load_plant_params(default_config())
+    return sweep.run_sim_sweep(params, ["shoulder"], options, workers=1)["shoulder"][0]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "0.1-1 +2.5 %, 5-7 +248 %, 7-10 +755 % (1-3 -3.1 % and 3-5 -7.9 % do under-predict): the twin "
+    "has no slow mode below 0.5 rad/s (bladder creep, heat exchange) to lift the slowest amplitude "
+    "above every band's first-order model (docs/plant.md)"))
+def test_every_band_model_under_predicts_the_0_1_rad_s_amplitude(short, slowest):
+    """Paper Fig 9a: at 0.1 rad/s the measured amplitude exceeds what every band model predicts."""
+    _, _, result = short
+    errors = {b.band.name: validate(b.fit.model, slowest).amplitude_error for b in result.bands}
+    assert all(e < 0.0 for e in errors.values()), errors
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "-0.02 deg from 0.5 to 10 rad/s: both muscles, lines and exhaust ports are alike, and a line "
+    "asymmetry moves the midpoint most near 1 rad/s, not toward the limit as the swing shrinks "
+    "(docs/plant.md)"))
+def test_the_midpoint_drifts_toward_the_positive_limit_as_the_swing_shrinks(short):
+    """Paper §II.A.2, Fig 8: at high w the joint centres nearer its positive maximum. The drift asked is
+    more than the 1 deg the paper gives for the midpoint's own oscillation."""
+    _, records, _ = short
+    midpoint = {d.omega: math.degrees(float(np.mean(d.y[d.start:]))) for d in records}
+    assert midpoint[10.0] - midpoint[0.5] > 1.0, midpoint
 
 
 # --- plan and quality checks ---------------------------------------------------------------------
