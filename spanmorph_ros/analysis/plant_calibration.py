@@ -16,7 +16,6 @@ beyond ``CORRELATED`` cannot be told apart from that bag.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -257,7 +256,7 @@ def simulate(params: PlantParams, recording: PlantRecording, supply: np.ndarray 
     Raises:
         PlantError: the run left the model's domain.
     """
-    fast = dataclasses.replace(params, solver=dataclasses.replace(params.solver, method="compiled"))
+    fast = params.compiled()
     if supply is None:
         supply = (recording.supply if recording.supply is not None
                   else np.full(len(recording.t), params.supply_pressure))

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from spanmorph_ros.analysis.closed_loop import load_chain, loop_tracking, run_loop
+from spanmorph_ros.analysis.closed_loop import Chain, load_chain, loop_tracking, run_loop
 from spanmorph_ros.analysis.experiments import SineSpec, run_sine
 from spanmorph_ros.config_files import default_config
 from spanmorph_ros.core.plant.rig import PlantParams, load_plant_params
@@ -22,9 +22,16 @@ FIG15_OMEGA = 0.2
 gives 0.5 rad/s too."""
 
 
+def compiled_chain(ik_mode: str = "coupled_xy") -> Chain:
+    """The default chain, its plant integrated by the compiled stepper (the Python one's to rounding,
+    test_plant_compiled; every run of this file is offline and long)."""
+    chain = load_chain(default_config(), ik_mode)
+    return dataclasses.replace(chain, plant=chain.plant.compiled())
+
+
 def fig15(ik_mode: str) -> dict:
     """Tracking of a 25-75 % span sine at FIG15_OMEGA, default controller, third period."""
-    chain = load_chain(default_config(), ik_mode)
+    chain = compiled_chain(ik_mode)
     period = 2 * math.pi / FIG15_OMEGA
     run = run_loop(chain, lambda t: 50.0 + 25.0 * math.sin(FIG15_OMEGA * t), 3 * period)
     return {r.joint: r for r in loop_tracking(run, FIG15_OMEGA, start=2 * period)}
@@ -49,8 +56,10 @@ def test_fig15_in_paper_literal_mode_too():
 
 
 def bench(supply_bar: float, full_dac: bool = False) -> PlantParams:
-    """The single-joint bench of §II: the rig's shoulder (DMSP-20 pair); ``full_dac``: 0-10 V DAC."""
-    params = dataclasses.replace(load_plant_params(default_config()), supply_pressure=supply_bar * 1e5)
+    """The single-joint bench of §II: the rig's shoulder (DMSP-20 pair); ``full_dac``: 0-10 V DAC.
+    Compiled, as :func:`compiled_chain`."""
+    rig = load_plant_params(default_config()).compiled()
+    params = dataclasses.replace(rig, supply_pressure=supply_bar * 1e5)
     if full_dac:
         params = dataclasses.replace(params, dac=dataclasses.replace(params.dac, u_lo=0.0, u_hi=10.0))
     return params
@@ -97,7 +106,7 @@ def test_fig6_the_full_range_8_bit_dac_holds_a_joint_worse_than_the_restricted_o
     # "[8 bits] across the full 10V range ... resulted in a voltage step resolution which was
     # detrimental"; the restricted 3-7 V span has 2.5 times finer steps. Span held at 58 % (shoulder
     # 53 deg, elbow 112 deg) by the default PIDs, steady supply: the limit cycles are wider.
-    chain = load_chain(default_config())
+    chain = compiled_chain()
     hold = {}
     for lo, hi in ((3.0, 7.0), (0.0, 10.0)):
         plant = dataclasses.replace(chain.plant, dac=dataclasses.replace(chain.plant.dac, u_lo=lo, u_hi=hi),

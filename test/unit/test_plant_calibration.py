@@ -57,8 +57,8 @@ def _steps(seconds: float) -> np.ndarray:
 
 def write_rig_bag(path: Path, params: PlantParams, volts: np.ndarray, seed: int = 1,
                   topics: tuple[str, ...] = ("command", "state", "pressure", "supply")) -> Path:
-    """The rig's run under ``volts`` (n, 2) as the graph records it."""
-    traj = Rig(params, seed=seed).run(volts, DT)
+    """The rig's run under ``volts`` (n, 2) as the graph records it (compiled: the fit's own stepper)."""
+    traj = Rig(params.compiled(), seed=seed).run(volts, DT)
     pots = [Potentiometer(j, getattr(params.sensors.pot, j), params.sensors.pot) for j in traj.joints]
     spau = PressureSensor("pressure", params.sensors.pressure)
     header = lambda ns: T.message_class("std_msgs/msg/Header")(

@@ -20,10 +20,6 @@ from spanmorph_ros.core.plant.rig import PlantParams, PressureLimitError, Rig, R
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 
 
-def _compiled(params: PlantParams) -> PlantParams:
-    return dataclasses.replace(params, solver=dataclasses.replace(params.solver, method="compiled"))
-
-
 def _joint(params: PlantParams, name: str, **changes: object) -> PlantParams:
     return dataclasses.replace(params, **{name: dataclasses.replace(getattr(params, name), **changes)})
 
@@ -61,7 +57,7 @@ VARIANTS = {
 def test_compiled_run_equals_the_python_model(name):
     params = VARIANTS[name]
     reference = Rig(params, seed=2).run(_sweep, 0.01, 20.0)
-    fast = Rig(_compiled(params), seed=2).run(_sweep, 0.01, 20.0)
+    fast = Rig(params.compiled(), seed=2).run(_sweep, 0.01, 20.0)
     assert (np.ptp(reference.theta, axis=0) > 0.2).all()  # it travels: stops, vents, refills
     assert np.abs(fast.theta - reference.theta).max() < 1e-9
     assert np.abs(fast.qdot - reference.qdot).max() < 1e-7
@@ -71,7 +67,7 @@ def test_compiled_run_equals_the_python_model(name):
 
 
 def test_compiled_step_equals_the_python_step():
-    python, fast = Rig(BASE, seed=1), Rig(_compiled(BASE), seed=1)
+    python, fast = Rig(BASE, seed=1), Rig(BASE.compiled(), seed=1)
     for k in range(300):
         u = _sweep(0.01 * k)
         assert fast.step(*u, dt=0.01) == python.step(*u, dt=0.01)
@@ -81,7 +77,7 @@ def test_compiled_step_equals_the_python_step():
 
 
 def test_compiled_rhs_equals_the_python_rhs_at_random_states():
-    rig = Rig(_compiled(BASE))
+    rig = Rig(BASE.compiled())
     rng = random.Random(7)
     for model, stepper in zip(rig._models, rig._steppers, strict=True):
         p_atm, supply = model.gas.p_atm, model.supply
@@ -98,7 +94,7 @@ def test_compiled_run_stops_at_the_same_pressure_limit_as_python():
     """Rig.run checks a whole batch at once: the error names the first period over the limit, and
     the rig keeps that period's state, as the Python stepper's period-by-period check does."""
     raised = []
-    for params in (BASE, _compiled(BASE)):
+    for params in (BASE, BASE.compiled()):
         rig = Rig(params, seed=0)
         rig._p_limit = [3.0e5] * len(ACTIVE_JOINTS)  # a limit the filling muscles cross
         with pytest.raises(PressureLimitError) as info:
@@ -111,11 +107,11 @@ def test_compiled_run_stops_at_the_same_pressure_limit_as_python():
 
 def test_compiled_refuses_the_orifice_flow_model():
     with pytest.raises(ConfigError, match="orifice"):
-        Rig(_compiled(_valve(BASE, flow_model="orifice")))
+        Rig(_valve(BASE, flow_model="orifice").compiled())
 
 
 def test_packed_constants_are_one_vector_per_joint():
-    rig = Rig(_compiled(BASE))
+    rig = Rig(BASE.compiled())
     vectors = [s.constants for s in rig._steppers]
     assert [v.shape for v in vectors] == [(compiled._SIZE,)] * len(ACTIVE_JOINTS)
     assert not np.array_equal(vectors[0], vectors[1])

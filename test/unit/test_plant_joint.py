@@ -1,7 +1,7 @@
 """The single-joint bench of paper §II (a DMSP-20 pair on the shoulder joint), in numbers.
 
-Each test states the paper's qualitative finding it checks. Runs use the plant's own default
-integrator (ROS2, 1 ms) and a 10-20 ms control period; the whole file takes a few seconds.
+Each test states the paper's qualitative finding it checks. Runs use the compiled ROS2 stepper
+(1 ms; the Python one's equal to rounding, test_plant_compiled) and a 10-20 ms control period.
 """
 
 import dataclasses
@@ -22,7 +22,7 @@ def bench(supply_bar: float, **shoulder: object) -> Rig:
     params = PlantParams(supply_pressure=supply_bar * 1e5)
     if shoulder:
         params = dataclasses.replace(params, shoulder=dataclasses.replace(params.shoulder, **shoulder))
-    return Rig(params, joints=BENCH)
+    return Rig(params.compiled(), joints=BENCH)
 
 
 def sine_run(rig: Rig, omega: float, amplitude: float, periods: float, dt: float):

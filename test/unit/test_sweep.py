@@ -27,7 +27,8 @@ T0 = 1_800_000_000 * 10**9
 @pytest.fixture(scope="module")
 def short():
     options = build(sweep.SweepOptions, SHORT)
-    records = sweep.run_sim_sweep(load_plant_params(default_config()), ["shoulder"], options, workers=2)
+    params = load_plant_params(default_config()).compiled()
+    records = sweep.run_sim_sweep(params, ["shoulder"], options, workers=2)
     return options, records["shoulder"], sweep.analyse("shoulder", records["shoulder"], options)
 
 
@@ -132,7 +133,7 @@ def test_the_1_to_3_rad_s_model_over_predicts_at_5_rad_s_by_about_half(short):
 def slowest():
     """The 0.1 rad/s record of the same bench (two cycles after 5 s: 131 s simulated)."""
     options = build(sweep.SweepOptions, {**SHORT, "freqs": [0.1]})
-    params = load_plant_params(default_config())
+    params = load_plant_params(default_config()).compiled()
     return sweep.run_sim_sweep(params, ["shoulder"], options, workers=1)["shoulder"][0]
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -173,6 +173,12 @@ class PlantParams(PlantModelParams):
     def of(cls, model: PlantModelParams, dac: DacParams) -> PlantParams:
         """The plant ``model`` driven through ``dac``."""
         return cls(**{f.name: getattr(model, f.name) for f in fields(PlantModelParams)}, dac=dac)
+
+    def compiled(self) -> PlantParams:
+        """The same plant integrated by the compiled stepper (``solver.method: compiled``): the same
+        equations and steps as rosenbrock2 to rounding (test_plant_compiled), about 20 times faster
+        on a long offline run once numba has compiled it."""
+        return replace(self, solver=replace(self.solver, method="compiled"))
 
 
 def load_plant_params(path: str | Path) -> PlantParams:
