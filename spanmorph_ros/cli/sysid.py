@@ -296,7 +296,7 @@ def _live(args: argparse.Namespace, joints: list[str], options: SweepOptions) ->
 def format_summary(r: JointResult) -> str:
     """The per-frequency table, the band models and the amplitude-error matrix of one joint."""
     lines = [f"{r.joint}: frequency response (angle vs valve voltage; gain deg/V, phase deg)",
-             f"{'w [rad/s]':>9} {'gain':>7} {'phase':>7} {'amp [deg]':>9} {'R^2':>6}  flags"]
+             f"{'w [rad/s]':>9} {'gain':>7} {'phase':>7} {'amp [deg]':>9} {'mid [deg]':>9} {'R^2':>6}  flags"]
     lines += [_point_line(p) for p in r.points]
     lines.append("band models (rad/V, s); R^2 per record of the band")
     lines += [_band_line(b) for b in r.bands]
@@ -305,10 +305,11 @@ def format_summary(r: JointResult) -> str:
 
 
 def _point_line(p: PointResult) -> str:
-    """One frequency's row: w [rad/s], gain [deg/V], phase [deg], angle amplitude [deg], R^2, flags."""
+    """One frequency's row: w [rad/s], gain [deg/V], phase [deg], angle amplitude and midpoint [deg],
+    R^2, flags."""
     return (f"{p.nominal:>9g} {math.degrees(p.point.gain):>7.3f} "
             f"{math.degrees(p.point.phase):>7.1f} {math.degrees(p.point.y_amplitude):>9.2f} "
-            f"{p.point.r2:>6.3f}  {'; '.join(p.problems)}")
+            f"{math.degrees(p.point.midpoint):>9.2f} {p.point.r2:>6.3f}  {'; '.join(p.problems)}")
 
 
 def _band_line(b: BandResult) -> str:

@@ -34,8 +34,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from spanmorph_ros.core.config import ConfigError, param
-from spanmorph_ros.core.kinematics import KinematicsParams
-from spanmorph_ros.core.mapping import MappingParams, span_to_joints
+from spanmorph_ros.core.kinematics import KinematicsParams, forward
+from spanmorph_ros.core.mapping import MappingParams, span_from_x3, span_to_joints
 
 __all__ = ["AreaRangeError", "Planform", "PlanformParams", "pieces", "planform", "union_area"]
 
@@ -196,10 +196,8 @@ class Planform:
         """Area [m^2] of the pose (theta0, theta1, theta2) [rad]; ``table``: of the pose's span (tip x)."""
         if self.params.model == "table":
             shoulder, elbow, wrist = angles
-            phi2 = shoulder - elbow
-            x3 = (self._lengths[0] * math.cos(shoulder) + self._lengths[1] * math.cos(phi2)
-                  + self._lengths[2] * math.cos(phi2 + wrist))
-            return self._table(x3 / self._mapping.x_max * 100.0)
+            tip = forward(shoulder, elbow, wrist, self._kinematics)
+            return self._table(span_from_x3(tip.x3, self._mapping))
         return union_area(pieces(angles, self._lengths, self.params.chords))
 
     def area_of_span(self, span_pct: float) -> float:

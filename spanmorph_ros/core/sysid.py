@@ -250,7 +250,8 @@ class FrequencyPoint:
 
     ``gain`` [rad/V], ``phase`` [rad, in (-pi, pi]; negative: the angle lags the voltage];
     ``u_amplitude`` [V], ``y_amplitude`` [rad]; ``r2`` / ``r2_input``: sine-fit quality of output /
-    input; ``cycles``: input cycles analysed; ``dt``: the sampling period [s].
+    input; ``cycles``: input cycles analysed; ``dt``: the sampling period [s]; ``midpoint``: the mean
+    angle over the window [rad], the centre the joint swings about (paper Fig 8: it drifts with w).
     """
 
     omega: float
@@ -262,6 +263,7 @@ class FrequencyPoint:
     r2_input: float
     cycles: float
     dt: float
+    midpoint: float
 
     @property
     def response(self) -> complex:
@@ -292,7 +294,7 @@ def frequency_point(data: Dataset, min_cycles: float = 2.0) -> FrequencyPoint:
                                     f"{data.omega:g} rad/s")
     h = fy.phasor / fu.phasor
     return FrequencyPoint(data.omega, abs(h), wrap_phase(math.atan2(h.imag, h.real)), fu.amplitude,
-                          fy.amplitude, fy.r2, fu.r2, data.cycles, data.dt)
+                          fy.amplitude, fy.r2, fu.r2, data.cycles, data.dt, float(np.mean(data.y[w])))
 
 
 # --- models and simulation -------------------------------------------------------------------------

@@ -39,7 +39,7 @@ from spanmorph_ros.core.config import param
 from spanmorph_ros.core.joints import ALL_JOINTS, with_wrist
 from spanmorph_ros.core.kinematics import KinematicsParams, UnreachableError, forward, inverse
 from spanmorph_ros.core.mapping import MappingParams, span_from_x3
-from spanmorph_ros.core.planform import PlanformParams, planform
+from spanmorph_ros.core.planform import Planform, PlanformParams, planform
 from spanmorph_ros.ros.convert import MalformedJointState, check_joint_state, stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
 from spanmorph_ros.ros.params import bind
@@ -86,7 +86,7 @@ class InverseKinematics(Node):
         self.create_subscription(WingTarget, WING_TARGET, self._on_target, 10)
         self.create_subscription(JointState, JOINTS_STATE, self._on_state, 10)
 
-    def _wing(self) -> Any:
+    def _wing(self) -> Planform:
         """The planform of the current ``wing_area``, ``geometry`` and ``span_map`` (built once each)."""
         return planform(self._planform.value, self._geometry.value, self._mapping.value)
 

@@ -43,7 +43,7 @@ from spanmorph_ros.config_files import config_dir
 from spanmorph_ros.core.config import ConfigError, build, param, to_flat, unflatten
 from spanmorph_ros.core.kinematics import KinematicsParams
 from spanmorph_ros.core.mapping import MappingParams, SpanDomainError, domain_span
-from spanmorph_ros.core.planform import AreaRangeError, PlanformParams, planform
+from spanmorph_ros.core.planform import AreaRangeError, Planform, PlanformParams, planform
 from spanmorph_ros.core.profiles import ProfileParams, RateLimiter, RateLimits, SpanProfile, make_profile
 from spanmorph_ros.ros.convert import stamp_ns
 from spanmorph_ros.ros.diagnostics import ERROR, OK, WARN, Health
@@ -140,7 +140,7 @@ class SpanCommand(Node):
         if self._timer is not None:
             self._timer.timer_period_ns = round(1e9 / params.publish_rate)
 
-    def _wing(self) -> Any:
+    def _wing(self) -> Planform:
         """The planform of the current ``wing_area``, ``geometry`` and ``span_map`` (built once each)."""
         return planform(self._planform.value, self._geometry.value, self._mapping.value)
 

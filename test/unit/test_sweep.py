@@ -155,8 +155,8 @@ def test_every_band_model_under_predicts_the_0_1_rad_s_amplitude(short, slowest)
 def test_the_midpoint_drifts_toward_the_positive_limit_as_the_swing_shrinks(short):
     """Paper §II.A.2, Fig 8: at high w the joint centres nearer its positive maximum. The drift asked is
     more than the 1 deg the paper gives for the midpoint's own oscillation."""
-    _, records, _ = short
-    midpoint = {d.omega: math.degrees(float(np.mean(d.y[d.start:]))) for d in records}
+    _, _, result = short
+    midpoint = {p.nominal: math.degrees(p.point.midpoint) for p in result.points}
     assert midpoint[10.0] - midpoint[0.5] > 1.0, midpoint
 
 
@@ -280,6 +280,10 @@ def test_cli_sweep_from_a_bag_writes_results_and_figures(short, tmp_path, capsys
     assert set(bands) == {"1-3", "3-5"}
     printed = Model.from_dict(bands["1-3"]["model"]).describe()  # the table shows the model it saved
     assert "band models" in text and f"1-3: {printed}" in text
+    point = doc["joints"]["shoulder"]["points"][0]  # 1 rad/s: its midpoint [deg] saved and printed
+    assert point["midpoint_deg"] == pytest.approx(math.degrees(np.mean(records[1].y[records[1].start:])),
+                                                  abs=0.01)
+    assert "mid [deg]" in text and f"{point['midpoint_deg']:>9.2f}" in text
 
 
 @pytest.mark.parametrize(("argv", "message"), [

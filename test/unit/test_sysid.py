@@ -107,6 +107,18 @@ def test_sampled_response_is_what_a_sine_fit_of_the_simulation_measures(tau, ome
     assert point.response == pytest.approx(complex(expected), rel=1e-3, abs=1e-6)
 
 
+def test_the_midpoint_is_the_mean_angle_over_the_window():
+    """The centre the joint swings about [rad] (paper Fig 8): whole cycles of 0.7 + 0.2 sin after a start
+    held at 0 (left out of the window)."""
+    omega, start = 2.0, 100
+    t = np.arange(start + round(3 * 2 * math.pi / omega / DT)) * DT
+    u = np.sin(omega * t)
+    y = np.where(np.arange(len(t)) < start, 0.0, 0.7 + 0.2 * np.sin(omega * t - 0.3))
+    point = frequency_point(Dataset(u, y, DT, omega=omega, start=start))
+    assert point.midpoint == pytest.approx(0.7, abs=1e-3)
+    assert point.y_amplitude == pytest.approx(0.2, rel=1e-3)
+
+
 def test_near_nyquist_the_sampled_response_differs_from_the_continuous_one():
     model = Model(1, 0.3, tau=0.3)
     records = truth(model.num, model.den, 0.0, [100.0], noise=0.0)

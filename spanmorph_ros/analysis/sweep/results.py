@@ -33,12 +33,13 @@ def _clean(v: float) -> float | None:
 
 
 def _point_json(p: PointResult) -> dict[str, Any]:
-    """One frequency's sine fit (gain rad/V, deg/V and dB; phase and amplitude deg)."""
+    """One frequency's sine fit (gain rad/V, deg/V and dB; phase, amplitude and midpoint deg)."""
     return {
         "omega_rad_per_s": p.nominal, "omega_analysed_rad_per_s": p.point.omega,
         "gain_rad_per_V": p.point.gain, "gain_deg_per_V": p.point.gain * DEG,
         "gain_dB": 20 * math.log10(p.point.gain) if p.point.gain > 0 else None,
         "phase_deg": p.point.phase * DEG, "amplitude_deg": p.point.y_amplitude * DEG,
+        "midpoint_deg": p.point.midpoint * DEG,
         "input_amplitude_V": p.point.u_amplitude, "r2": p.point.r2, "r2_input": p.point.r2_input,
         "cycles": p.point.cycles, "ok": p.ok, "problems": list(p.problems)}
 
