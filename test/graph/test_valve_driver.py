@@ -12,6 +12,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import rclpy
@@ -99,6 +100,36 @@ class ValveProbe(Probe):
         """Spin until ``done()``; meanwhile publish the :meth:`feeder` commands every 20 ms."""
         self.spin_until(done, timeout, self.feeder(feed, valves, counts, volts), FEED_PERIOD,
                         what="valve_driver state")
+
+    def refused_while_held(self, joint: str, good: float, bad: dict[str, Any], attempts: int = 5
+                           ) -> tuple[Status, int]:
+        """Hold ``joint`` at ``good`` [V] (OK, the other valve fed 5 V), send it one bad command
+        (``command(joint, **bad)``), and return the status after it that holds ``good`` (WARN), with
+        the number of bad commands sent.
+
+        A refused command is not fresh, so that WARN lasts one command_timeout (0.1 s), then the valve
+        is centred (ERROR). A driver held up longer on a loaded machine centres it before it reads the
+        bad command: right, but nothing is held to see, so that try is repeated.
+        """
+        other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
+        held, key = f"{good:.4f}", f"{joint}.command_v"
+        for sent in range(1, attempts + 1):
+            self.feed_until(lambda: (self.level(STATUS_VALVES) == OK
+                                     and self.status(STATUS_VALVES).values[key] == held),
+                            feed={joint: good, other: 5.0})
+            seen = len(self.history(STATUS_VALVES))
+            self.command(joint, **bad)
+            def new(after: int = seen) -> list[Status]:
+                return self.history(STATUS_VALVES)[after:]
+
+            def holding() -> list[Status]:
+                return [s for s in new() if s.level == WARN and s.values[key] == held]
+
+            self.feed_until(lambda: bool(holding()) or any(s.level == ERROR for s in new()),
+                            feed={other: 5.0})
+            if holding():
+                return holding()[0], sent
+        raise AssertionError(f"{joint}: centred before the bad command was read in {attempts} tries")
 
     def feed_for(self, seconds: float, feed: dict[str, float]) -> None:
         """Spin for ``seconds``; meanwhile publish the ``feed`` commands [V] every 20 ms."""
@@ -275,12 +306,9 @@ class TestRealTimeProcess:
             return lambda: (probe.level(STATUS_VALVES) == level
                             and probe.status(STATUS_VALVES).values["shoulder.command_v"] == volts)
 
-        probe.feed_until(shows(OK, "6.5000"), feed={"shoulder": 6.5, "elbow": 5.0})
-        probe.command("shoulder", math.nan)
-        probe.feed_until(shows(WARN, "6.5000"), feed={"elbow": 5.0})  # the last good command is held
-        s = probe.status(STATUS_VALVES)
+        s, sent = probe.refused_while_held("shoulder", 6.5, {"volts": math.nan})  # the last good one held
         message, values = s.message, s.values
-        assert "shoulder valve command nan V refused" in message and values["shoulder.rejected"] == "1"
+        assert "shoulder valve command nan V refused" in message and values["shoulder.rejected"] == str(sent)
         assert values["shoulder.state"] == "active"
         probe.feed_until(shows(ERROR, "5.0000"), feed={"shoulder": 12.0, "elbow": 5.0})
         s = probe.status(STATUS_VALVES)  # refused commands are not fresh ones
@@ -294,11 +322,8 @@ class TestRealTimeProcess:
     def test_each_invalid_volts_class_is_refused_and_does_not_refresh(self, probe, joint, volts):
         other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
         good = probe_state(probe, joint)
-        probe.feed_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
         seen = len(probe.history(STATUS_VALVES))
-        probe.command(joint, volts)
-        probe.feed_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
-        s = probe.status(STATUS_VALVES)
+        s, _ = probe.refused_while_held(joint, 6.25, {"volts": volts})  # refused, the last good one held
         message, values = s.message, s.values
         assert f"{joint} valve command {volts!r} V refused" in message
         assert values[f"{joint}.state"] == "active"
@@ -313,10 +338,7 @@ class TestRealTimeProcess:
                                                                                        valve):
         other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
         good = probe_state(probe, joint)
-        probe.feed_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
-        probe.command(joint, 3.0, valve=valve)
-        probe.feed_until(good(WARN, "6.2500"), feed={other: 5.0})  # not applied: 6.25 V held
-        s = probe.status(STATUS_VALVES)
+        s, _ = probe.refused_while_held(joint, 6.25, {"volts": 3.0, "valve": valve})  # not applied: held
         message, values = s.message, s.values
         assert (f"/valve/{joint}/command carried a command for valve {valve!r}, not {joint!r}: refused; "
                 "the last good command is held") in message
@@ -331,11 +353,8 @@ class TestRealTimeProcess:
     def test_a_code_that_does_not_fit_its_volts_is_refused_and_the_valve_stays_safe(self, probe, joint):
         other = {"shoulder": "elbow", "elbow": "shoulder"}[joint]
         good = probe_state(probe, joint)
-        probe.feed_until(good(OK, "6.2500"), feed={joint: 6.25, other: 5.0})
         wrong = DAC.code(6.25) + 3  # 47 mV off on the 3-7 V DAC: more than half a step
-        probe.command(joint, 6.25, counts=wrong)
-        probe.feed_until(good(WARN, "6.2500"), feed={other: 5.0})  # refused, the last good one held
-        s = probe.status(STATUS_VALVES)
+        s, _ = probe.refused_while_held(joint, 6.25, {"volts": 6.25, "counts": wrong})  # last good one held
         message, values = s.message, s.values
         assert (f"{joint} valve command 6.25 V refused: dac_counts {wrong} is {DAC.volts(wrong):.4f} V on "
                 "the DAC (8 bits over 3-7 V), not 6.2500 V") in message
