@@ -14,13 +14,8 @@ static peers (``ROS_STATIC_PEERS``: they may be other hosts), chose another RMW,
 profile of their own (in :data:`PROFILES_ENVS`, or one of :data:`CWD_PROFILES` in the working
 directory, which Fast DDS loads too); a profile path inherited from a parent is then removed.
 
-Publication mode: with Fast DDS, :func:`configure` defaults ``RMW_FASTRTPS_PUBLICATION_MODE`` to
-``SYNCHRONOUS`` (:data:`PUBLICATION_MODE_ENV`; a value the user set, or a profile of theirs, is
-kept): ``publish()`` then writes from the caller's thread instead of handing each sample to Fast
-DDS' asynchronous writer thread, one thread wake less per message. Measured on one machine, runs
-alternated: the lockstep graph (``bench/lockstep.py``'s runs) at 3.34, 3.26, 3.16, 2.46x real time
-synchronous against 1.90, 2.44, 2.39, 2.37x asynchronous (rmw_fastrtps' default); one JointState
-publish to one reader in another process cost 197 us of CPU against 732 us.
+Publication mode: rmw_fastrtps (Jazzy and later) publishes synchronously, from the caller's thread,
+unless ``RMW_FASTRTPS_PUBLICATION_MODE`` says otherwise; this module leaves that variable alone.
 
 DDS Security (SROS2) is not available with the PyPI wheels: their Fast DDS (2.14.5 Jazzy, 3.2.3 Kilted)
 is built without the security plugins and rmw_fastrtps without ``HAVE_SECURITY`` (README, Networking).
@@ -36,8 +31,7 @@ from typing import Any
 from spanmorph_ros.recording.distro import ros_distro
 
 __all__ = ["CWD_PROFILES", "DEFAULT_DISCOVERY", "DISCOVERY_ENV", "DISCOVERY_RANGES", "FASTDDS2_DISTROS",
-           "FASTDDS_RMWS", "LOOPBACK_PROFILE", "PROFILES_ENVS", "PUBLICATION_MODE", "PUBLICATION_MODE_ENV",
-           "configure", "init"]
+           "FASTDDS_RMWS", "LOOPBACK_PROFILE", "PROFILES_ENVS", "configure", "init"]
 
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DEFAULT_DISCOVERY = "LOCALHOST"
@@ -51,9 +45,6 @@ LOOPBACK_PROFILE = Path(__file__).resolve().with_name("fastdds_loopback.xml")
 """The loopback-only Fast DDS profile shipped with this module."""
 FASTDDS_RMWS = ("", "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
 """``RMW_IMPLEMENTATION`` values the profile is for (empty: the default, rmw_fastrtps_cpp)."""
-PUBLICATION_MODE_ENV = "RMW_FASTRTPS_PUBLICATION_MODE"
-PUBLICATION_MODE = "SYNCHRONOUS"
-"""rmw_fastrtps' publication mode defaulted by :func:`configure` (see the module docstring)."""
 CWD_PROFILES = ("DEFAULT_FASTRTPS_PROFILES.xml", "DEFAULT_FASTDDS_PROFILES.xml")
 """Profile files Fast DDS 2.x and 3.x load from the working directory unless ``SKIP_DEFAULT_XML_FILE=1``."""
 
@@ -83,9 +74,6 @@ def _variables(environ: MutableMapping[str, str]) -> tuple[str, ...]:
 def configure(environ: MutableMapping[str, str] | None = None) -> bool:
     """Default the discovery range to LOCALHOST; point Fast DDS at :data:`LOOPBACK_PROFILE` where it applies.
 
-    With a Fast DDS RMW and no profile of the user's, the publication mode defaults to
-    :data:`PUBLICATION_MODE` (whatever the range).
-
     ``environ`` (default ``os.environ``) is changed in place. Returns whether the profile applies
     (see the module docstring for when it does not; it is then removed if a parent had set it).
     """
@@ -93,8 +81,6 @@ def configure(environ: MutableMapping[str, str] | None = None) -> bool:
     if not env.get(DISCOVERY_ENV):
         env[DISCOVERY_ENV] = DEFAULT_DISCOVERY
     ours = env.get("RMW_IMPLEMENTATION", "") in FASTDDS_RMWS and not _user_profile(env)
-    if ours and not env.get(PUBLICATION_MODE_ENV):
-        env[PUBLICATION_MODE_ENV] = PUBLICATION_MODE
     applies = ours and env[DISCOVERY_ENV] == DEFAULT_DISCOVERY and not env.get("ROS_STATIC_PEERS")
     wanted = _variables(env) if applies else ()
     for name in PROFILES_ENVS:

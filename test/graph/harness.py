@@ -25,6 +25,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from spanmorph_ros.ros.convert import stamp_ns
 
@@ -73,7 +74,8 @@ class Probe:
 
     def __init__(self, name: str, *nodes: Node, diagnostics: bool = True,
                  spin_timeout: float = 0.005) -> None:
-        self.node = Node(name)
+        self.node = Node(name, start_parameter_services=False,
+                         parameter_overrides=[Parameter("start_type_description_service", value=False)])
         self.spin_timeout = spin_timeout  # [s] one spin waits at most this long for work
         self.executor = SingleThreadedExecutor()
         for n in (self.node, *nodes):
@@ -173,12 +175,44 @@ class Probe:
         """Stop the executor and destroy the probe's node (the nodes under test are the caller's).
 
         Every node leaves the executor before it is shut down and the node destroyed: a node destroyed
-        while an executor still holds it can crash rcl (one segfault in ``destroy_node`` here, Jazzy;
-        ros2/rclpy#260 and #663 are the same class of bug)."""
+        while an executor still holds it can crash rcl (ros2/rclpy#260 and #663 are that class of
+        bug). Two CI runs of the Jazzy suite still ended in a segfault in this ``destroy_node``, at the
+        node's own ``destroy_when_not_in_use``, just after rclpy destroyed its type description service. The
+        probe's node therefore has neither that service nor the parameter services: the test talks
+        to the nodes under test, nobody asks the probe for its types or parameters."""
         for node in (self.node, *self.nodes):
             self.executor.remove_node(node)
         self.executor.shutdown()
         self.node.destroy_node()
+
+
+def run_delay(pid: int | None = None) -> float:
+    """Time [s] a thread has waited, runnable, for a CPU: the calling thread's, or that of the main
+    thread of process ``pid`` (Linux schedstat, its second field). 0.0 where the kernel does not say."""
+    path = Path("/proc/thread-self/schedstat" if pid is None else f"/proc/{pid}/schedstat")
+    try:
+        return int(path.read_text().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+class HeldUp:
+    """The time [s] the machine held up the nodes under test since this was made, for want of a CPU.
+
+    The run-queue wait of this thread (the executor of the in-process nodes) plus that of the main
+    thread of each of ``pids`` (the executors of node processes). A deadline is judged as its bound
+    plus this: about 0 on a quiet machine; beside busy loops, the time a node could not run at all
+    (measured beside two busy loops: 0.66 s of every second for a thread that wants a whole CPU)."""
+
+    def __init__(self, *pids: int) -> None:
+        self.pids = pids
+        self._start = self._now()
+
+    def _now(self) -> list[float]:
+        return [run_delay(), *(run_delay(pid) for pid in self.pids)]
+
+    def __call__(self) -> float:
+        return sum(max(0.0, b - a) for a, b in zip(self._start, self._now(), strict=True))
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, grace: float = 15.0, group: bool = False

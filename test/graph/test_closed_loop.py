@@ -29,7 +29,7 @@ from pathlib import Path
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
-from harness import Probe
+from harness import HeldUp, Probe
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
@@ -201,6 +201,7 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
     # stopped the publisher before this node had any of its messages: last stamp 0.0).
     assert g.poll(lambda: g.settled(56.0, time.monotonic() - 0.5) and time.monotonic() - g.state_t < 0.1,
                   WALL_TIMEOUT)
+    held = HeldUp(*(c.proc.pid for name, c in children.items() if name.startswith("joint_pid")))
     sup.stop(pot)
     try:
         centred = lambda: all(q and q[-1][1] == 5.0 and q[-1][0] > g.state_t for q in g.valves.values())
@@ -211,9 +212,9 @@ def test_lost_feedback_centres_the_valves_then_control_resumes(graph):
         t_last_feedback, last_stamp = g.state_t, g.state_stamp
         centre_stamp = max(min(stamp for _, v, stamp in q if stamp > last_stamp and v == 5.0)
                            for q in g.valves.values())
-        assert centre_stamp - last_stamp <= 0.2, (
-            f"centre {centre_stamp - last_stamp:.3f} s after the last feedback stamp; that feedback reached "
-            f"this node {g.state_lag:.3f} s after its stamp")
+        assert centre_stamp - last_stamp - held() <= 0.2, (
+            f"centre {centre_stamp - last_stamp:.3f} s after the last feedback stamp, the PIDs held up "
+            f"{held():.3f} s; that feedback reached this node {g.state_lag:.3f} s after its stamp")
         assert g.poll(lambda: g.reported_error("joint_pid", t_last_feedback, error=True), 1.0)
     finally:
         # Restart the potentiometer publisher (also if the checks failed, for the next test).

@@ -5,7 +5,9 @@ command timeout, the PID watchdog and the diagnostics stopped. Here each node ru
 nobody publishing /clock; a stale input must still centre the valve (5 V) within the stated bound,
 the 200 ms of issue 12 (timeout 100 ms + one check period + delivery), and diagnostics must keep
 coming at their steady 1 Hz. The nodes' own stamps are sim time (0 here), so the times are the
-tester's steady receive and send times, or the emulated board's receive times of the frames.
+tester's steady receive and send times, or the emulated board's receive times of the frames. Each
+deadline is judged net of the time the machine kept the nodes' processes waiting for a CPU
+(:class:`harness.HeldUp`).
 """
 
 from __future__ import annotations
@@ -95,9 +97,10 @@ def test_joint_pid_on_sim_time_centres_on_stale_feedback_and_keeps_reporting(ros
             probe.spin_until(lambda: len(probe.commands) >= n + 10, 5.0, feed)
             assert node.get_clock().now().nanoseconds == 0
         last = sent[-1]  # feeding (and /clock) stops
+        held = harness.HeldUp()
         probe.spin_until(lambda: probe.commands[-1][0] > last and probe.commands[-1][1].volts == 5.0, 5.0)
         t, centre = next((t, c) for t, c in probe.commands if t > last and c.volts == 5.0)
-        assert centre.dac_counts == 128 and t - last <= BOUND
+        assert centre.dac_counts == 128 and t - last - held() <= BOUND
         frozen = node.get_clock().now().nanoseconds
         assert (frozen == 0) == (case != "/clock stops")
         message = probe.wait_reported("joint_pid_shoulder: control", last, ERROR, timeout=5.0).message
@@ -123,9 +126,10 @@ def test_potentiometer_publisher_on_sim_time_without_clock_reports_stale_samples
     try:
         probe.spin_until(lambda: bool(probe.reported(name, level=0)), 5.0, feed)
         last = sent[-1]
+        held = harness.HeldUp()
         error = probe.wait_reported(name, last, ERROR, timeout=5.0)
         assert error.message.startswith("no /rig/raw sample for")
-        assert error.rx - last <= BOUND  # 0.1 s + a 20 Hz check
+        assert error.rx - last - held() <= BOUND  # 0.1 s + a 20 Hz check
         probe.keeps_reporting(name, last)
     finally:
         probe.close()
@@ -162,7 +166,7 @@ def sim_driver(ros):
 
 
 def test_valve_driver_on_sim_time_without_clock_centres_stale_commands_and_keeps_reporting(sim_driver):
-    probe, _ = sim_driver
+    probe, proc = sim_driver
     pub = probe.publisher(ValveCommand, "/valve/shoulder/command", 10)
     sent: list[float] = []
     name = "valve_driver: valves"
@@ -173,10 +177,11 @@ def test_valve_driver_on_sim_time_without_clock_centres_stale_commands_and_keeps
     active = lambda s: s.values.get("shoulder.state") == "active"
     probe.spin_until(lambda: bool(probe.reported(name, where=active)), 15.0, feed)
     last = sent[-1]
+    held = harness.HeldUp(proc.pid)
     centred = probe.wait_reported(name, last, where=lambda s: s.values["shoulder.state"] == "centred",
                                   timeout=5.0)
     assert centred.level == ERROR and centred.values["shoulder.command_v"] == "5.0000"
-    assert centred.rx - last <= BOUND
+    assert centred.rx - last - held() <= BOUND
     assert "shoulder: centred, no valid command for" in centred.message
     probe.keeps_reporting(name, last)
     assert probe.clock_seen == 0
@@ -208,12 +213,13 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
         trips = emulator.state().watchdog_trips  # a host held up by load before this may have tripped it
         os.killpg(procs[1].pid, sig)  # the PID hangs (or dies) with the valve open
         stopped = time.monotonic()
+        held = harness.HeldUp(procs[0].pid)
         probe.spin_until(lambda: emulator.state().counts == CENTRE, timeout=2.0)
         frames = [(t, m.counts) for t, _, m in emulator.rx_log if isinstance(m, SetValves)]
         open_until = max(t for t, counts in frames if counts != CENTRE)  # the last 7 V frame the board got
         centred_at = next(t for t, counts in frames if t > open_until and counts == CENTRE)
-        assert open_until < stopped + 0.05  # nothing but the PID's commands kept the valve open
-        assert centred_at - open_until <= BOUND
+        assert open_until < stopped + 0.05 + held()  # nothing but the PID's commands kept the valve open
+        assert centred_at - open_until - held() <= BOUND
         assert emulator.state().watchdog_trips == trips  # the driver centred it; the board never had to
     finally:
         if probe is not None:

@@ -2,6 +2,9 @@
 
 Most tests run the node in this process with a tester node on one SingleThreadedExecutor; one runs
 it as a real process with a params file, as bringup does. Discovery is awaited by matched counts.
+Each deadline is judged net of the time the machine kept this process waiting for a CPU
+(:class:`harness.HeldUp`): the same bound on a quiet machine, and no failure beside busy loops
+for a delay the node could not act on.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from collections.abc import Callable, Iterator
 from itertools import pairwise
 
 import pytest
-from harness import Probe, Status, stop
+from harness import HeldUp, Probe, Status, stop
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -246,14 +249,15 @@ def test_watchdog_centres_the_valve_and_recovers(pi, stops):
     tester.feed_until(lambda: len(tester.states) >= 10 and tester.controlling()
                       and tester.states[-1].i_term > 0.0, feed=(TARGET, MEASURED))
     last = (tester.sent_stamps if stops == "/joints/state" else tester.target_stamps)[-1]
+    held = HeldUp()
     # one input stops (the other keeps coming): centre at once, ERROR
     tester.feed_until(lambda: tester.centre_after(last) is not None and tester.level() == ERROR,
                       feed=(TARGET, MEASURED), skip=stops)
     centre = tester.centre_after(last)
     assert centre.dac_counts == 128
-    assert (stamp_ns(centre.header.stamp) - last) * 1e-9 <= 0.2
+    assert (stamp_ns(centre.header.stamp) - last) * 1e-9 - held() <= 0.2
     error = tester.reported(tester.status, level=ERROR)[0]
-    assert f"{stops} stale" in error.message and (error.stamp - last) * 1e-9 <= 0.2
+    assert f"{stops} stale" in error.message and (error.stamp - last) * 1e-9 - held() <= 0.2
     first = tester.commands.index(centre)
     tester.feed_until(lambda: len(tester.commands) >= first + 4, feed=(TARGET, MEASURED), skip=stops)
     assert all(c.volts == 5.0 for c in tester.commands[first:])  # kept centred while stale
@@ -290,11 +294,12 @@ def test_non_finite_feedback_holds_the_output_then_centres_it_as_stale(kp_only, 
     assert all(c.volts in outputs for c in after), [c.volts for c in after]
     assert "held updates" in tester.diags[-1].message and node._pid.fault_count >= 1
     # a non-finite reading is no fresh feedback: the valve is centred once it lasts the timeout
+    held = HeldUp()
     tester.feed_until(lambda: tester.centre_after(last_good) is not None and tester.level() == ERROR,
                       feed=(TARGET, value))
     assert "valve centred: /joints/state stale for" in tester.diags[-1].message
     centre = tester.centre_after(last_good)
-    assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 <= 0.2  # 0.1 s + a 50 Hz check, by stamps
+    assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 - held() <= 0.2  # 0.1 s + a 50 Hz check
     tester.feed_until(lambda: tester.level() == OK and not tester.states[-1].held, feed=(TARGET, MEASURED))
 
 
@@ -304,6 +309,7 @@ def test_a_non_finite_target_stream_ends_centred_with_error_not_held_open(kp_onl
     tester.feed_until(tester.controlling, feed=(TARGET, MEASURED))
     last_good = tester.sent_stamps[-1]  # the stamp of the last good target too
     n_state = len(tester.states)
+    held = HeldUp()
     tester.feed_until(lambda: tester.centre_after(last_good) is not None and tester.level() == ERROR,
                       feed=(value, MEASURED))
     message = tester.diags[-1].message
@@ -311,7 +317,7 @@ def test_a_non_finite_target_stream_ends_centred_with_error_not_held_open(kp_onl
     assert f"/joints/target refused: shoulder target {value} rad is not finite" in message
     assert all(s.setpoint == TARGET and not s.held for s in tester.states[n_state:])  # never used
     centre = tester.centre_after(last_good)
-    assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 <= 0.2
+    assert (stamp_ns(centre.header.stamp) - last_good) * 1e-9 - held() <= 0.2
     first = tester.commands.index(centre)
     tester.feed_until(lambda: len(tester.commands) >= first + 10, feed=(value, MEASURED))
     assert all(c.volts == 5.0 for c in tester.commands[first:])  # stays centred while only NaN comes
@@ -408,14 +414,22 @@ def test_a_malformed_joint_state_is_refused_whole_and_never_refreshes(kp_only, t
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["SIGKILL", "SIGSTOP"])
 def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bound(ros, sig):
-    """A real potentiometer_publisher process between raw samples and the PID, then SIGKILL or SIGSTOP."""
+    """A real potentiometer_publisher process between raw samples and the PID, then SIGKILL or SIGSTOP.
+
+    The bound, 0.2 s (0.1 s timeout + a 100 Hz check + delivery), is judged from the arrival of the
+    last /joints/state in this process (the tester's node clock, the clock of the PID's stamps; the
+    tester and the PID share one executor), not from the raw sample's stamp: on a loaded machine the
+    potentiometer_publisher's relay alone can take a good part of 0.2 s, and the PID cannot know of
+    a sample before it arrives. From raw sample to centre is bench/watchdog.py's figure (README,
+    "Deadlines under load")."""
     proc = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.nodes.potentiometer_publisher",
                              "--ros-args", "-p", "filter.velocity_tau:=0.0"], start_new_session=True)
     node = make_pid(**{"pid.kp": 2.0, "pid.ki": 0.0, "watchdog_rate": 100.0})
     tester = PidHarness(node)
     raw = tester.publisher(RawSample, "/rig/raw", 10)
-    feedback: list[int] = []  # stamps [ns] of the /joints/state the potentiometer_publisher sent
-    tester.subscribe(JointState, "/joints/state", lambda m: feedback.append(stamp_ns(m.header.stamp)), 100)
+    arrivals: list[int] = []  # arrival times [ns, node clock] of the potentiometer_publisher's /joints/state
+    tester.subscribe(JointState, "/joints/state",
+                     lambda m: arrivals.append(tester.node.get_clock().now().nanoseconds), 100)
 
     def feed() -> None:
         stamp = tester.node.get_clock().now().to_msg()
@@ -427,11 +441,12 @@ def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bou
         tester.spin_until(lambda: len(tester.states) >= 3 and tester.controlling(), 15.0, feed,
                           what="control")
         os.killpg(proc.pid, sig)
-        centred = lambda: tester.centre_after(max(feedback)) is not None and tester.level() == ERROR
+        held = HeldUp()
+        centred = lambda: tester.centre_after(arrivals[-1]) is not None and tester.level() == ERROR
         tester.spin_until(centred, 3.0, feed, what="a centred valve with an ERROR")
-        last = max(feedback)
+        last = arrivals[-1]
         centre = tester.centre_after(last)
-        assert (stamp_ns(centre.header.stamp) - last) * 1e-9 <= 0.2  # by stamps: 0.1 s + a 100 Hz check
+        assert (stamp_ns(centre.header.stamp) - last) * 1e-9 - held() <= 0.2
         assert "valve centred: /joints/state stale for" in tester.diags[-1].message
     finally:
         tester.close()

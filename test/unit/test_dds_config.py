@@ -90,15 +90,3 @@ def test_the_profile_allows_udp_on_127_0_0_1_only_and_keeps_shared_memory():
     assert participant.findtext("d:rtps/d:useBuiltinTransports", namespaces=ns) == "false"
     used = [t.text for t in participant.iterfind("d:rtps/d:userTransports/d:transport_id", ns)]
     assert sorted(used) == sorted(t.findtext("d:transport_id", namespaces=ns) for t in kinds.values())
-
-
-@pytest.mark.parametrize(("env", "mode"), [
-    pytest.param({}, "SYNCHRONOUS", id="default"),
-    pytest.param({DISCOVERY_ENV: "SUBNET"}, "SYNCHRONOUS", id="any-range"),
-    pytest.param({dds.PUBLICATION_MODE_ENV: "ASYNCHRONOUS"}, "ASYNCHRONOUS", id="the-users-kept"),
-    pytest.param({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}, None, id="other-rmw-untouched"),
-    pytest.param({PROFILE_ENV: "/home/me/mine.xml"}, None, id="the-users-profile-decides"),
-])
-def test_fast_dds_publishes_synchronously_unless_the_user_chose(env, mode):
-    configure(env)
-    assert env.get(dds.PUBLICATION_MODE_ENV) == mode
