@@ -197,22 +197,33 @@ def run_delay(pid: int | None = None) -> float:
 
 
 class HeldUp:
-    """The time [s] the machine held up the nodes under test since this was made, for want of a CPU.
+    """The time [s] the machine held up the nodes under test, for want of a CPU, since it was made
+    (or since a :meth:`now` reading).
 
     The run-queue wait of this thread (the executor of the in-process nodes) plus that of the main
-    thread of each of ``pids`` (the executors of node processes). A deadline is judged as its bound
-    plus this: about 0 on a quiet machine; beside busy loops, the time a node could not run at all
-    (measured beside two busy loops: 0.66 s of every second for a thread that wants a whole CPU)."""
+    thread of each of ``pids`` (the executors of node processes); a process that has ended keeps the
+    wait last read. A deadline is judged as its bound plus this: about 0 on a quiet machine; beside
+    busy loops, the time a node could not run at all (measured beside two busy loops: 0.66 s of every
+    second for a thread that wants a whole CPU)."""
 
     def __init__(self, *pids: int) -> None:
         self.pids = pids
-        self._start = self._now()
+        self._last = [0.0] * (1 + len(pids))
+        self._start = self.now()
 
-    def _now(self) -> list[float]:
-        return [run_delay(), *(run_delay(pid) for pid in self.pids)]
+    def now(self) -> list[float]:
+        """The run-queue waits [s] so far, one per thread watched."""
+        read = [run_delay(), *(run_delay(pid) for pid in self.pids)]
+        self._last = [max(r, last) for r, last in zip(read, self._last, strict=True)]
+        return self._last
+
+    def since(self, start: list[float]) -> float:
+        """The wait [s] added since the reading ``start``."""
+        return sum(b - a for a, b in zip(start, self.now(), strict=True))
 
     def __call__(self) -> float:
-        return sum(max(0.0, b - a) for a, b in zip(self._start, self._now(), strict=True))
+        """The wait [s] added since this was made."""
+        return self.since(self._start)
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, grace: float = 15.0, group: bool = False

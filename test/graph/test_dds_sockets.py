@@ -79,6 +79,10 @@ def test_nodes_bind_udp_only_on_loopback_and_talk_over_shared_memory(ros, pipeli
     # span_command writes /span/command into avian_mapping's shared-memory port, named by its UDP port
     avian_ports = {port for _address, port in sockets["avian_mapping"]}
     assert shm_ports(pipeline["span_command"]) & avian_ports, "span_command does not use shared memory"
+    # the test process itself talks UDP only (conftest.udp_only_here), over loopback too
+    assert shm_ports(os.getpid()) == set()
+    mine = udp_sockets(os.getpid())
+    assert mine and all(ipaddress.ip_address(address).is_loopback for address, _ in mine), mine
     probe.close()
 
 

@@ -416,37 +416,36 @@ def test_a_malformed_joint_state_is_refused_whole_and_never_refreshes(kp_only, t
 def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bound(ros, sig):
     """A real potentiometer_publisher process between raw samples and the PID, then SIGKILL or SIGSTOP.
 
-    The bound, 0.2 s (0.1 s timeout + a 100 Hz check + delivery), is judged from the arrival of the
-    last /joints/state in this process (the tester's node clock, the clock of the PID's stamps; the
-    tester and the PID share one executor), not from the raw sample's stamp: on a loaded machine the
-    potentiometer_publisher's relay alone can take a good part of 0.2 s, and the PID cannot know of
-    a sample before it arrives. From raw sample to centre is bench/watchdog.py's figure (README,
-    "Deadlines under load")."""
+    Judged by stamps, from the raw sample behind the last feedback to the centre command, net of the
+    time this process and the potentiometer_publisher waited for a CPU meanwhile (each feed notes
+    the waits so far under its stamp)."""
     proc = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.nodes.potentiometer_publisher",
                              "--ros-args", "-p", "filter.velocity_tau:=0.0"], start_new_session=True)
     node = make_pid(**{"pid.kp": 2.0, "pid.ki": 0.0, "watchdog_rate": 100.0})
     tester = PidHarness(node)
     raw = tester.publisher(RawSample, "/rig/raw", 10)
-    arrivals: list[int] = []  # arrival times [ns, node clock] of the potentiometer_publisher's /joints/state
-    tester.subscribe(JointState, "/joints/state",
-                     lambda m: arrivals.append(tester.node.get_clock().now().nanoseconds), 100)
+    feedback: list[int] = []  # stamps [ns] of the /joints/state the potentiometer_publisher sent
+    tester.subscribe(JointState, "/joints/state", lambda m: feedback.append(stamp_ns(m.header.stamp)), 100)
+    held = HeldUp(proc.pid)
+    waits: dict[int, list[float]] = {}  # raw sample stamp [ns] -> the run-queue waits when it was sent
 
     def feed() -> None:
         stamp = tester.node.get_clock().now().to_msg()
         msg = RawSample(joints=["shoulder", "elbow"], pot_counts=[200, 500])  # 0.61 rad: below the target
         msg.header.stamp = stamp
+        waits[stamp_ns(stamp)] = held.now()
         raw.publish(msg)
         tester.target_pub.publish(joint_state(["shoulder", "elbow"], [1.2, 1.0], stamp=stamp))
     try:
         tester.spin_until(lambda: len(tester.states) >= 3 and tester.controlling(), 15.0, feed,
                           what="control")
         os.killpg(proc.pid, sig)
-        held = HeldUp()
-        centred = lambda: tester.centre_after(arrivals[-1]) is not None and tester.level() == ERROR
+        centred = lambda: tester.centre_after(max(feedback)) is not None and tester.level() == ERROR
         tester.spin_until(centred, 3.0, feed, what="a centred valve with an ERROR")
-        last = arrivals[-1]
+        last = max(feedback)
         centre = tester.centre_after(last)
-        assert (stamp_ns(centre.header.stamp) - last) * 1e-9 - held() <= 0.2
+        late, allowance = (stamp_ns(centre.header.stamp) - last) * 1e-9, held.since(waits[last])
+        assert late - allowance <= 0.2, (late, allowance)  # 0.1 s + a 100 Hz check + delivery
         assert "valve centred: /joints/state stale for" in tester.diags[-1].message
     finally:
         tester.close()
