@@ -25,7 +25,6 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from spanmorph_ros.ros.convert import stamp_ns
 
@@ -74,8 +73,7 @@ class Probe:
 
     def __init__(self, name: str, *nodes: Node, diagnostics: bool = True,
                  spin_timeout: float = 0.005) -> None:
-        self.node = Node(name, start_parameter_services=False,
-                         parameter_overrides=[Parameter("start_type_description_service", value=False)])
+        self.node = Node(name)
         self.spin_timeout = spin_timeout  # [s] one spin waits at most this long for work
         self.executor = SingleThreadedExecutor()
         for n in (self.node, *nodes):
@@ -176,10 +174,8 @@ class Probe:
 
         Every node leaves the executor before it is shut down and the node destroyed: a node destroyed
         while an executor still holds it can crash rcl (ros2/rclpy#260 and #663 are that class of
-        bug). Two CI runs of the Jazzy suite still ended in a segfault in this ``destroy_node``, at the
-        node's own ``destroy_when_not_in_use``, just after rclpy destroyed its type description service. The
-        probe's node therefore has neither that service nor the parameter services: the test talks
-        to the nodes under test, nobody asks the probe for its types or parameters."""
+        bug). The segfaults seen in this ``destroy_node`` were another bug, in Fast DDS' shared
+        memory: see ``udp_only_here`` in conftest.py."""
         for node in (self.node, *self.nodes):
             self.executor.remove_node(node)
         self.executor.shutdown()
