@@ -26,7 +26,7 @@ FASTDDS_NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
 def udp_only_here() -> None:
     """Fix this process's Fast DDS participants to the UDPv4 transport of :data:`dds.LOOPBACK_PROFILE`.
 
-    Why: the Jazzy suite died twice in CI, and once here under gdb beside busy loops, with a SIGSEGV
+    Why: the Jazzy suite died twice in CI, and twice here beside busy loops (once under gdb), of a SIGSEGV
     in ``SharedMemChannelResource::release`` (Fast DDS 2.14) while ``rcl_node_fini`` deleted this
     process's participant at the end of a test. Its shared-memory listener thread regenerates the
     shared port when a peer dies or hangs (the tests SIGKILL and SIGSTOP nodes), and that races the
@@ -37,8 +37,10 @@ def udp_only_here() -> None:
     every later one of this process, while the environment names the product profile again for the
     node processes the tests start. Nothing is done where :func:`dds.configure` would not apply the
     profile (another RMW, the user's own profile, a wider discovery range)."""
-    if not dds.configure(dict(os.environ)):
+    env = dict(os.environ)
+    if not dds.configure(env):
         return
+    variables = [name for name in dds.PROFILES_ENVS if env.get(name)]  # the running Fast DDS reads these
     tree = ET.parse(dds.LOOPBACK_PROFILE)
     ns = {"d": FASTDDS_NS}
     descriptors = tree.getroot().find(".//d:transport_descriptors", ns)
@@ -54,7 +56,7 @@ def udp_only_here() -> None:
     ET.register_namespace("", FASTDDS_NS)  # Fast DDS reads unprefixed tags only
     tree.write(path, xml_declaration=True, encoding="UTF-8")
     saved = {name: os.environ.get(name) for name in (*dds.PROFILES_ENVS, dds.DISCOVERY_ENV)}
-    os.environ.update({name: str(path) for name in dds.PROFILES_ENVS})
+    os.environ.update({name: str(path) for name in variables})
     os.environ[dds.DISCOVERY_ENV] = "SYSTEM_DEFAULT"  # rmw leaves the transports to the profile
     try:
         context = Context()
