@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from itertools import pairwise
 
@@ -440,13 +441,16 @@ def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bou
         tester.spin_until(lambda: len(tester.states) >= 3 and tester.controlling(), 15.0, feed,
                           what="control")
         os.killpg(proc.pid, sig)
-        centred = lambda: tester.centre_after(max(feedback)) is not None and tester.level() == ERROR
-        tester.spin_until(centred, 3.0, feed, what="a centred valve with an ERROR")
+        killed = time.monotonic()
+        # a tester held up past 0.1 s by load lets the target go stale too: judged is the feedback's ERROR
+        stale = lambda: tester.reported(tester.status, killed, ERROR,
+                                        lambda s: "valve centred: /joints/state stale for" in s.message)
+        centred = lambda: tester.centre_after(max(feedback)) is not None and bool(stale())
+        tester.spin_until(centred, 3.0, feed, what="a centred valve with the feedback's ERROR")
         last = max(feedback)
         centre = tester.centre_after(last)
         late, allowance = (stamp_ns(centre.header.stamp) - last) * 1e-9, held.since(waits[last])
         assert late - allowance <= 0.2, (late, allowance)  # 0.1 s + a 100 Hz check + delivery
-        assert "valve centred: /joints/state stale for" in tester.diags[-1].message
     finally:
         tester.close()
         node.destroy_node()
