@@ -214,13 +214,24 @@ def test_serial_rig_on_sim_time_a_stopped_pid_leaves_the_valve_open_no_longer_th
         os.killpg(procs[1].pid, sig)  # the PID hangs (or dies) with the valve open
         stopped = time.monotonic()
         held = harness.HeldUp(procs[0].pid)
-        probe.spin_until(lambda: emulator.state().counts == CENTRE, timeout=2.0)
-        frames = [(t, m.counts) for t, _, m in emulator.rx_log if isinstance(m, SetValves)]
+
+        def set_valves() -> list[tuple[float, tuple[int, ...]]]:
+            """(receive time [s], counts) of the SET_VALVES frames the board took, a snapshot."""
+            return [(t, tuple(m.counts)) for t, _, m in list(emulator.rx_log) if isinstance(m, SetValves)]
+
+        def centre_frame() -> bool:  # the driver's centre frame after the last open one
+            frames = set_valves()
+            opened = [t for t, counts in frames if counts != CENTRE]
+            return bool(opened) and any(t > max(opened) and counts == CENTRE for t, counts in frames)
+        probe.spin_until(centre_frame, timeout=5.0, what="the driver's centre frame")
+        frames = set_valves()
         open_until = max(t for t, counts in frames if counts != CENTRE)  # the last 7 V frame the board got
         centred_at = next(t for t, counts in frames if t > open_until and counts == CENTRE)
         assert open_until < stopped + 0.05 + held()  # nothing but the PID's commands kept the valve open
         assert centred_at - open_until - held() <= BOUND
-        assert emulator.state().watchdog_trips == trips  # the driver centred it; the board never had to
+        # the driver centred it; the board had to only if the driver could not run for its timeout
+        board = emulator.state()
+        assert board.watchdog_trips == trips or held() > board.watchdog_ms * 1e-3, (board, held())
     finally:
         if probe is not None:
             probe.close()
