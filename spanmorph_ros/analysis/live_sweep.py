@@ -47,6 +47,7 @@ from spanmorph_ros.core.config import param, read_ros_params
 from spanmorph_ros.core.dac import Dac, load_dac_params
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.graph import GraphError, NodeSpec, Supervisor, build_graph, rig_graph
+from spanmorph_ros.ros.interrupt import spin_once
 from spanmorph_ros.ros.topics import JOINTS_STATE, VALVE_COMMAND
 
 __all__ = ["LIVE_NODES", "LiveOptions", "LiveRun", "LiveSweepError", "graph_specs", "load_dac",
@@ -239,7 +240,6 @@ def _check_recorder(codes: dict[str, int], bag: Path, out: Path) -> None:
 def _connect(sup: Supervisor, node: Any, joint: str, live: LiveOptions) -> dict[str, Any]:
     """The valve command publishers, once the graph is connected (joint states flowing, the driver and
     the recorder subscribed) and ``connect_margin`` has passed."""
-    import rclpy
     from sensor_msgs.msg import JointState
     from spanmorph_msgs.msg import ValveCommand
 
@@ -257,7 +257,7 @@ def _connect(sup: Supervisor, node: Any, joint: str, live: LiveOptions) -> dict[
             raise LiveSweepError(f"graph not connected after {live.up_timeout:g} s (subscribers "
                                  f"{counts}; {JOINTS_STATE} {'flowing' if seen else 'silent'}, "
                                  f"{node.count_subscribers(JOINTS_STATE)} subscribers)")
-        rclpy.spin_once(node, timeout_sec=0.05)
+        spin_once(node, timeout_sec=0.05)
     node.destroy_subscription(sub)
     time.sleep(live.connect_margin)
     return pubs
@@ -425,7 +425,7 @@ def _drive_lockstep(sup: Supervisor, joint: str, options: SweepOptions, steps: l
         moved = time.monotonic()
         seen = answerer.latest
         while answerer.latest < end:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            spin_once(node, timeout_sec=0.05)
             _check_alive(sup)
             now = time.monotonic()
             if answerer.latest != seen:
@@ -436,7 +436,7 @@ def _drive_lockstep(sup: Supervisor, joint: str, options: SweepOptions, steps: l
                                      + (f" (see {sup.log_dir})" if sup.log_dir else ""))
         grace = time.monotonic() + live.end_grace
         while time.monotonic() < grace:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            spin_once(node, timeout_sec=0.05)
         _check_alive(sup)
         return answerer.done, 0
     finally:

@@ -40,6 +40,7 @@ from spanmorph_ros.core.end_stops import EndStopParams, StopChecks, StopReading,
 from spanmorph_ros.core.joints import ACTIVE_JOINTS
 from spanmorph_ros.graph import Graph, Supervisor
 from spanmorph_ros.ros.dds import DISCOVERY_ENV
+from spanmorph_ros.ros.interrupt import deferred_interrupt
 from spanmorph_ros.ros.topics import JOINTS_STATE, RIG_RAW, VALVE_COMMAND
 
 __all__ = ["NODES", "JointCalibration", "PotCalibrationError", "PotRunOptions", "calibrate_pots",
@@ -216,12 +217,13 @@ class _Link:
 
     def tick(self) -> None:
         """Publish the held commands on every valve, then spin until the next tick; checks the graph."""
-        for j, command in self._volts.items():
-            volts, code = self._dac.encode(command)
-            self._pubs[j].publish(self._message(valve=j, volts=volts, dac_counts=code))
-        self._next += 1.0 / self._options.rate
-        while (wait := self._next - time.monotonic()) > 0:
-            self._rclpy.spin_once(self._node, timeout_sec=wait)
+        with deferred_interrupt():  # a KeyboardInterrupt inside rclpy would come out as a RuntimeError
+            for j, command in self._volts.items():
+                volts, code = self._dac.encode(command)
+                self._pubs[j].publish(self._message(valve=j, volts=volts, dac_counts=code))
+            self._next += 1.0 / self._options.rate
+            while (wait := self._next - time.monotonic()) > 0:
+                self._rclpy.spin_once(self._node, timeout_sec=wait)
         if self._next < time.monotonic() - 1.0:  # far behind (a loaded machine): no burst to catch up
             self._next = time.monotonic()
         exited = [f"/{c.spec.name} (exit code {c.proc.returncode})" for c in self._sup.dead()]

@@ -36,6 +36,7 @@ from spanmorph_ros.graph import Graph, GraphError, NodeSpec, Supervisor, build_g
 from spanmorph_ros.graph.description import CONTAINER, RECORDER, arguments
 from spanmorph_ros.graph.supervisor import executable
 from spanmorph_ros.ros.dds import DISCOVERY_ENV
+from spanmorph_ros.ros.interrupt import deferred_interrupt, spin_once
 
 if TYPE_CHECKING:
     from rclpy.client import Client
@@ -112,7 +113,6 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
     cannot be opened ends it then). A process that exits meanwhile is printed once and added to
     ``reported``; if it is the container of every node (composed), nothing is waited for any more.
     """
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
     reporting: set[str] = set()  # nodes whose backend status came: "<node>: backend"
@@ -125,7 +125,7 @@ def wait_up(sup: Supervisor, names: list[str], timeout: float, reported: set[str
         t0 = time.monotonic()
         missing = list(names)
         while missing and time.monotonic() - t0 < timeout:
-            rclpy.spin_once(observer, timeout_sec=0.1)
+            spin_once(observer, timeout_sec=0.1)
             report_exits(sup, reported, STARTING_EXIT)
             if CONTAINER in reported:
                 return []  # the process of every rig node exited (reported): none can come up
@@ -166,10 +166,9 @@ def release_when_recorded(sup: Supervisor, reported: set[str]) -> bool:
 def _wait_recorded(observer: Node, sup: Supervisor, reported: set[str], t0: float) -> bool:
     """Spin until the recorder subscribes to every published topic or UP_TIMEOUT s after ``t0``
     (monotonic [s]) pass; False if a node exited first."""
-    import rclpy
 
     while time.monotonic() - t0 < UP_TIMEOUT:
-        rclpy.spin_once(observer, timeout_sec=0.1)
+        spin_once(observer, timeout_sec=0.1)
         if report_exits(sup, reported, RUNNING_EXIT):
             return False
         if _all_recorded(observer):
@@ -200,7 +199,8 @@ def _release_hold(observer: Node, client: Client) -> bool:
         print("[bringup] /valve_driver/set_parameters not available", file=sys.stderr, flush=True)
         return False
     future = client.call_async(request)
-    rclpy.spin_until_future_complete(observer, future, timeout_sec=UP_TIMEOUT)
+    with deferred_interrupt():
+        rclpy.spin_until_future_complete(observer, future, timeout_sec=UP_TIMEOUT)
     result = future.result()
     if result is None or not result.results[0].successful:
         print(f"[bringup] the valve driver kept its hold: {result}", file=sys.stderr, flush=True)
@@ -210,7 +210,6 @@ def _release_hold(observer: Node, client: Client) -> bool:
 
 def wait_sim_time(sup: Supervisor, end: float, reported: set[str]) -> bool:
     """Spin until /clock reaches ``end`` [s], then END_GRACE s more; False if a node exited first."""
-    import rclpy
     from rosgraph_msgs.msg import Clock
 
     sim = 0.0
@@ -223,7 +222,7 @@ def wait_sim_time(sup: Supervisor, end: float, reported: set[str]) -> bool:
         observer.create_subscription(Clock, "/clock", on_clock, 10)
         reached: float | None = None
         while reached is None or time.monotonic() - reached < END_GRACE:
-            rclpy.spin_once(observer, timeout_sec=0.1)
+            spin_once(observer, timeout_sec=0.1)
             if report_exits(sup, reported, RUNNING_EXIT):
                 return False
             if reached is None and sim >= end - 1e-9:

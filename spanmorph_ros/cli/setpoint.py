@@ -31,6 +31,7 @@ from spanmorph_ros.cli.map import load_params, load_planform, parse_span, span_e
 from spanmorph_ros.core.config import iter_specs
 from spanmorph_ros.core.mapping import SpanDomainError, domain_span
 from spanmorph_ros.core.profiles import ProfileParams
+from spanmorph_ros.ros.interrupt import deferred_interrupt
 
 __all__ = ["PROFILE_PREFIX", "register", "run"]
 
@@ -199,7 +200,8 @@ def _set_profile(node: Any, target: str, changes: dict[str, Any], timeout: float
                      f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})?")
     params = [Parameter(PROFILE_PREFIX + name, value=v).to_parameter_msg() for name, v in changes.items()]
     future = client.call_async(SetParametersAtomically.Request(parameters=params))
-    rclpy.spin_until_future_complete(node, future, timeout_sec=max(deadline - time.monotonic(), 0.1))
+    with deferred_interrupt():
+        rclpy.spin_until_future_complete(node, future, timeout_sec=max(deadline - time.monotonic(), 0.1))
     if not future.done():
         return _fail(f"{service} did not answer within {timeout:g} s")
     result = future.result().result
@@ -228,7 +230,8 @@ def _undeclared(node: Any, target: str, names: list[str], timeout: float) -> lis
     request = ListParameters.Request(prefixes=sorted({name.rpartition(".")[0] for name in names}),
                                      depth=ListParameters.Request.DEPTH_RECURSIVE)
     future = client.call_async(request)
-    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    with deferred_interrupt():
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
     if not future.done():
         return []
     declared = set(future.result().result.names)

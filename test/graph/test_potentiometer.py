@@ -192,9 +192,10 @@ def test_a_malformed_sample_is_refused_whole_and_a_stream_of_them_is_no_sample(u
 
 def test_unknown_joint_warns_and_is_skipped(unfiltered):
     probe = unfiltered
-    probe.publish([100, 200, 300], joints=("shoulder", "elbow", "tail"))
-    probe.spin_until(lambda: probe.states and probe.level() == WARN
-                     and "waiting" not in probe.diags[-1].message)
+    # fed until it reports: after one sample, a status checked more than raw_timeout later (a loaded
+    # machine holding up this process, which runs the node too) is the ERROR "no sample", not the WARN
+    warned = lambda: probe.states and probe.level() == WARN and "waiting" not in probe.diags[-1].message
+    probe.feed_until(warned, feed=[100, 200, 300], joints=("shoulder", "elbow", "tail"))
     assert probe.states[-1].name == ["shoulder", "elbow", "wrist"]
     assert probe.diags[-1].message == "joint 'tail' has no calibration; skipped"
 

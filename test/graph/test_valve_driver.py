@@ -44,9 +44,14 @@ FEED_PERIOD = 0.02  # [s] between two commands of a feed
 
 class ValveProbe(Probe):
     """The test's side of one valve_driver: commands the valves, records raw samples, pressures,
-    /clock and (as every :class:`Probe`) diagnostics."""
+    /clock and (as every :class:`Probe`) diagnostics; the pressures unless ``pressures`` is False.
 
-    def __init__(self, *nodes: Node) -> None:
+    Each subscription costs the test process a Python callback per message: at 5x real time the
+    five pressure topics are 2500 a second, more than a loaded machine gives it time for (a reader
+    queue then overflows and drops the oldest, a gap in what the test saw, not in what was sent).
+    """
+
+    def __init__(self, *nodes: Node, pressures: bool = True) -> None:
         super().__init__("valve_probe", *nodes, diagnostics=False, spin_timeout=0.002)
         self.cmd = {j: self.publisher(ValveCommand, f"/valve/{j}/command", 10) for j in ("shoulder", "elbow")}
         self.raw: list[RawSample] = []
@@ -55,10 +60,11 @@ class ValveProbe(Probe):
         self.subscribe(Clock, "/clock", self._on_clock, 1000)  # only in sim time
         subs = [self.subscribe(RawSample, "/rig/raw", self.raw.append, 500),
                 self.watch_diagnostics()]  # after the samples: those a status covers are in before it
-        subs += [self.subscribe(FluidPressure, f"/rig/pressure/{m}", self.pressure[m].append, 500)
-                 for m in MUSCLES]
         self.supply: list[FluidPressure] = []
-        subs.append(self.subscribe(FluidPressure, "/rig/supply", self.supply.append, 500))
+        if pressures:
+            subs += [self.subscribe(FluidPressure, f"/rig/pressure/{m}", self.pressure[m].append, 500)
+                     for m in MUSCLES]
+            subs.append(self.subscribe(FluidPressure, "/rig/supply", self.supply.append, 500))
         self.created_ns = time.time_ns()  # every message received was published after this
         self.wait_matched(subscriptions=subs, timeout=60.0, what="valve_driver")  # with the start
 
@@ -386,7 +392,7 @@ def test_sim_time_publishes_clock_at_the_real_time_factor_and_stamps_samples_wit
     proc = spawn(driver_cmd("sim.publish_clock:=true", "sim.real_time_factor:=5.0", "use_sim_time:=true"),
                  NAME)
     try:
-        probe = ValveProbe()
+        probe = ValveProbe(pressures=False)  # /clock and /rig/raw only: 1000 messages a second to take
         probe.spin_until(lambda: len(probe.clock) >= 50)
         first = len(probe.clock)
         probe.spin_for(2.0)
