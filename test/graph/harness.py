@@ -3,8 +3,9 @@
 :class:`Probe` is the test's side of a ROS graph: one node on its own SingleThreadedExecutor, with
 the in-process nodes under test if any, recording what it subscribes to with receive times
 (``time.monotonic()`` [s]) and every /diagnostics status (:class:`Status`). Every wait is bounded
-and fails the test with what it waited for. Benches the tests share a procedure with are loaded by
-:func:`bench_module`.
+and fails the test with what it waited for. :class:`HeldUp` measures how long processes waited,
+runnable, for a CPU, so that a fail-safe deadline is judged net of a loaded machine's hold-up.
+Benches the tests share a procedure with are loaded by :func:`bench_module`.
 """
 
 from __future__ import annotations
