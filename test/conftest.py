@@ -14,11 +14,19 @@ created. Fast DDS reuses port names by domain and participant index, so a later 
 same domain may open a port whose state a dead process left half-written; the suite removes every
 such file that no living process maps (``/proc/*/maps``) and that is older than
 :data:`SHM_SETTLE` s, and prints how many it found.
+
+Garbage collection: a full collection holds the GIL, and with it every node, driver and emulator
+thread the tests run in this process. The objects alive once the tests are collected (modules,
+test items: some 2.4e5) are frozen (:func:`gc.freeze`), so that a collection walks only what the
+tests made since. Measured over a whole Jazzy run with a collection callback, the longest
+collections during tests took 0.60, 0.47 and 0.44 s without the freeze, and 0.18, 0.11 and 0.11 s
+with it.
 """
 
 from __future__ import annotations
 
 import fcntl
+import gc
 import os
 import tempfile
 import time
@@ -99,6 +107,11 @@ def clean_stale_shm() -> int:
 
 def pytest_sessionstart(session) -> None:
     _found["before the session"] = clean_stale_shm()
+
+
+def pytest_collection_finish(session) -> None:
+    gc.collect()
+    gc.freeze()
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:

@@ -144,9 +144,14 @@ def _crossing(t: np.ndarray, m: np.ndarray, level: float, sign: float) -> float:
 
 def transitions(t: np.ndarray, demand: np.ndarray, measured: np.ndarray,
                 criteria: FollowCriteria | None = None) -> list[Transition]:
-    """The transitions of ``demand`` and how ``measured`` followed each (see the module)."""
+    """The transitions of ``demand`` and how ``measured`` followed each (see the module).
+
+    ``t`` [s] is uniform (one sample period apart); ValueError if it does not increase.
+    """
     criteria = criteria or FollowCriteria()
     dt = float(t[1] - t[0])
+    if not dt > 0.0:
+        raise ValueError(f"sample times must increase: t[1] - t[0] = {dt:g} s")
     moving = np.abs(np.diff(demand)) > 1e-9
     edges = np.flatnonzero(np.diff(np.concatenate(([0], moving.astype(int), [0]))))
     segments = list(zip(edges[::2], edges[1::2], strict=True))  # [a, b): demand moves from sample a to b
@@ -267,14 +272,19 @@ def run_live(name: str, table: Sequence[tuple[float, float]], out: Path, config:
         for topic, _log, msg in b.decoded([SPAN_COMMAND, WING_MEASURED]):
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             (demand if topic == SPAN_COMMAND else measured).append((stamp, msg.span_pct))
+    demand, measured = _by_stamp(demand), _by_stamp(measured)
     if len(demand) < 2 or len(measured) < 2:
         raise LiveRateError(f"{bag}: {len(demand)} span commands and {len(measured)} measured spans")
-    demand.sort()
-    measured.sort()
     t = np.array([x for x, _ in demand])
     d = np.array([v for _, v in demand])
     m = np.interp(t, [x for x, _ in measured], [v for _, v in measured])
     return RateRun(f"{name} (live)", t - t[0], d, m, tuple(transitions(t - t[0], d, m, criteria)))
+
+
+def _by_stamp(samples: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """(stamp [s], value) pairs in stamp order, one per stamp: the last recorded. The lockstep
+    driver's start-up handshake can repeat the first tick, and each node then answers it again."""
+    return sorted(dict(samples).items())
 
 
 def plot(runs: Sequence[RateRun], out: Path, limit: float | None) -> Path:

@@ -166,7 +166,6 @@ def release_when_recorded(sup: Supervisor, reported: set[str]) -> bool:
 def _wait_recorded(observer: Node, sup: Supervisor, reported: set[str], t0: float) -> bool:
     """Spin until the recorder subscribes to every published topic or UP_TIMEOUT s after ``t0``
     (monotonic [s]) pass; False if a node exited first."""
-
     while time.monotonic() - t0 < UP_TIMEOUT:
         spin_once(observer, timeout_sec=0.1)
         if report_exits(sup, reported, RUNNING_EXIT):

@@ -683,6 +683,7 @@ class Emulator:
         self._master, self._slave = master, slave
         self.path = os.ttyname(slave)
         self._host_baud = tty_baud(slave)
+        self.line.garble = False  # a new pty is at the board's rate
         if self.link is not None:
             tmp = self.link.with_name(self.link.name + ".tmp")
             tmp.unlink(missing_ok=True)
@@ -691,6 +692,10 @@ class Emulator:
         self._emit("port", {"path": self.path})
         self._rx_report = RX_REPORT
         self.board.boot(now)
+        # The boot frames go into the pty at once, so a host that :meth:`start` let open the port
+        # opens after them (and its open flushes them). Left to the loop's first pass, they could go
+        # out between a host's change of rate and the pass's check of it: clean at the wrong rate.
+        self._write()
 
     def _unplug_pty(self) -> None:
         if self.link is not None and self.link.is_symlink():

@@ -4,12 +4,14 @@
 the in-process nodes under test if any, recording what it subscribes to with receive times
 (``time.monotonic()`` [s]) and every /diagnostics status (:class:`Status`). Every wait is bounded
 and fails the test with what it waited for. :class:`HeldUp` measures how long processes waited,
-runnable, for a CPU, so that a fail-safe deadline is judged net of a loaded machine's hold-up.
+runnable, for a CPU (and how long this process spent collecting garbage), so that a fail-safe
+deadline is judged net of a loaded machine's hold-up.
 Benches the tests share a procedure with are loaded by :func:`bench_module`.
 """
 
 from __future__ import annotations
 
+import gc
 import importlib.util
 import math
 import os
@@ -193,24 +195,49 @@ def run_delay(pid: int | None = None) -> float:
         return 0.0
 
 
-class HeldUp:
-    """The time [s] the machine held up the nodes under test, for want of a CPU, since it was made
-    (or since a :meth:`now` reading).
+_collecting = [0.0, 0.0]  # [CPU time of the collections so far, thread_time at the running one's start] [s]
 
-    The run-queue wait of this thread (the executor of the in-process nodes) plus that of the main
-    thread of each of ``pids`` (the executors of node processes); a process that has ended keeps the
-    wait last read. A deadline is judged as its bound plus this: about 0 on a quiet machine; beside
-    busy loops, the time a node could not run at all (measured beside two busy loops: 0.66 s of every
-    second for a thread that wants a whole CPU)."""
+
+def _time_collection(phase: str, info: dict[str, int]) -> None:
+    """A :data:`gc.callbacks` entry: adds the CPU time of each collection to ``_collecting[0]``."""
+    if phase == "start":
+        _collecting[1] = time.thread_time()
+    else:
+        _collecting[0] += time.thread_time() - _collecting[1]
+
+
+gc.callbacks.append(_time_collection)
+
+
+def gc_time() -> float:
+    """CPU time [s] this process has spent collecting garbage since the harness was imported.
+
+    A collection holds the GIL, so it stops the executor of the in-process nodes as a wait for a
+    CPU would (up to 0.18 s in a run of the suite, see conftest.py). Counted as CPU time: the part
+    of a collection spent waiting for a CPU is in :func:`run_delay` already."""
+    return _collecting[0]
+
+
+class HeldUp:
+    """The time [s] the machine held up the nodes under test since it was made (or since a
+    :meth:`now` reading): waits for a CPU, and this process's garbage collections.
+
+    The run-queue wait of this thread (the executor of the in-process nodes), the CPU time of this
+    process's garbage collections (:func:`gc_time`), and the run-queue wait of the main thread of
+    each of ``pids`` (the executors of node processes); a process that has ended keeps the wait last
+    read. A deadline is judged as its bound plus this: about 0 on a quiet machine; beside busy loops,
+    the time a node could not run at all (measured beside two busy loops: 0.66 s of every second for
+    a thread that wants a whole CPU)."""
 
     def __init__(self, *pids: int) -> None:
         self.pids = pids
-        self._last = [0.0] * (1 + len(pids))
+        self._last = [0.0] * (2 + len(pids))
         self._start = self.now()
 
     def now(self) -> list[float]:
-        """The run-queue waits [s] so far, one per thread watched."""
-        read = [run_delay(), *(run_delay(pid) for pid in self.pids)]
+        """The hold-ups [s] so far: this thread's run-queue wait, this process's collections, and the
+        run-queue wait of each process watched."""
+        read = [run_delay(), gc_time(), *(run_delay(pid) for pid in self.pids)]
         self._last = [max(r, last) for r, last in zip(read, self._last, strict=True)]
         return self._last
 

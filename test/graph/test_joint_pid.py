@@ -1,7 +1,8 @@
 """joint_pid in the graph: control law, retuning, watchdog, refused and clamped inputs, shutdown.
 
-Most tests run the node in this process with a tester node on one SingleThreadedExecutor; one runs
-it as a real process with a params file, as bringup does. Discovery is awaited by matched counts.
+Most tests run the node in this process with a tester node on one SingleThreadedExecutor; two run
+it as a real process, as bringup does: with a params file, and behind a real
+potentiometer_publisher. Discovery is awaited by matched counts.
 Each deadline is judged net of the time the machine kept this process waiting for a CPU
 (:class:`harness.HeldUp`): the same bound on a quiet machine, and no failure beside busy loops
 for a delay the node could not act on.
@@ -414,20 +415,25 @@ def test_a_malformed_joint_state_is_refused_whole_and_never_refreshes(kp_only, t
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["SIGKILL", "SIGSTOP"])
-def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bound(ros, sig):
-    """A real potentiometer_publisher process between raw samples and the PID, then SIGKILL or SIGSTOP.
+def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bound(ros, spawn, sig):
+    """A real potentiometer_publisher process between raw samples and a joint_pid process, then
+    SIGKILL or SIGSTOP to the potentiometer_publisher.
 
-    Judged by stamps, from the raw sample behind the last feedback to the centre command, net of the
-    time this process and the potentiometer_publisher waited for a CPU meanwhile (each feed notes
-    the waits so far under its stamp)."""
-    proc = subprocess.Popen([sys.executable, "-m", "spanmorph_ros.nodes.potentiometer_publisher",
-                             "--ros-args", "-p", "filter.velocity_tau:=0.0"], start_new_session=True)
-    node = make_pid(**{"pid.kp": 2.0, "pid.ki": 0.0, "watchdog_rate": 100.0})
-    tester = PidHarness(node)
+    Both nodes are processes, as bringup runs them: the chain from a raw sample to the PID's answer
+    is then theirs, not this process's executor (with the PID in it, a CI run measured 0.47 s to
+    the centre with no CPU wait to explain it: the test's own work). Judged by stamps, from the raw
+    sample behind the last feedback to the centre command, net of the time the two node processes
+    waited for a CPU meanwhile (each feed notes the waits so far under its stamp)."""
+    pots = spawn([sys.executable, "-m", "spanmorph_ros.nodes.potentiometer_publisher",
+                  "--ros-args", "-p", "filter.velocity_tau:=0.0"], "potentiometer_publisher")
+    pid = spawn([sys.executable, "-m", "spanmorph_ros.nodes.joint_pid", "--ros-args", "-r", f"__node:={NAME}",
+                 "-p", "joint:=shoulder", "-p", "pid.kp:=2.0", "-p", "pid.ki:=0.0",
+                 "-p", "watchdog_rate:=100.0"], "joint_pid")
+    tester = PidHarness(None)
     raw = tester.publisher(RawSample, "/rig/raw", 10)
     feedback: list[int] = []  # stamps [ns] of the /joints/state the potentiometer_publisher sent
     tester.subscribe(JointState, "/joints/state", lambda m: feedback.append(stamp_ns(m.header.stamp)), 100)
-    held = HeldUp(proc.pid)
+    held = HeldUp(pots.pid, pid.pid)
     waits: dict[int, list[float]] = {}  # raw sample stamp [ns] -> the run-queue waits when it was sent
 
     def feed() -> None:
@@ -438,23 +444,22 @@ def test_a_killed_or_stopped_feedback_publisher_centres_the_valve_within_the_bou
         raw.publish(msg)
         tester.target_pub.publish(joint_state(["shoulder", "elbow"], [1.2, 1.0], stamp=stamp))
     try:
-        tester.spin_until(lambda: len(tester.states) >= 3 and tester.controlling(), 15.0, feed,
+        tester.spin_until(lambda: len(tester.states) >= 3 and tester.controlling(), 60.0, feed,
                           what="control")
-        os.killpg(proc.pid, sig)
+        os.killpg(pots.pid, sig)
         killed = time.monotonic()
         # a tester held up past 0.1 s by load lets the target go stale too: judged is the feedback's ERROR
         stale = lambda: tester.reported(tester.status, killed, ERROR,
                                         lambda s: "valve centred: /joints/state stale for" in s.message)
         centred = lambda: tester.centre_after(max(feedback)) is not None and bool(stale())
-        tester.spin_until(centred, 3.0, feed, what="a centred valve with the feedback's ERROR")
+        tester.spin_until(centred, 5.0, feed, what="a centred valve with the feedback's ERROR")
         last = max(feedback)
         centre = tester.centre_after(last)
         late, allowance = (stamp_ns(centre.header.stamp) - last) * 1e-9, held.since(waits[last])
-        assert late - allowance <= 0.2, (late, allowance)  # 0.1 s + a 100 Hz check + delivery
+        # 0.1 s + a 100 Hz check + delivery
+        assert late - allowance <= 0.2, (late, allowance, stale()[0].message)
     finally:
         tester.close()
-        node.destroy_node()
-        stop(proc, signal.SIGKILL, group=True)
 
 
 def test_waits_with_valve_centred_before_any_input(ros):

@@ -149,7 +149,9 @@ def test_bringup_record_keeps_the_rig_running_on_a_full_disk(disk, spawn, probe,
     probe.run(lambda: probe.errors() or bringup.poll() is not None, timeout=60, fill=False)
     assert bringup.poll() is None, (tmp_path / "bringup.log").read_text()
     failed_at = probe.errors()[0].rx
-    probe.run(lambda: time.monotonic() > failed_at + 3.0, timeout=10, fill=False)
+    # on a loaded machine the disk can fill before the last node is up: bringup still brings it up
+    up = lambda: "all nodes up" in (tmp_path / "bringup.log").read_text()
+    probe.run(lambda: time.monotonic() > failed_at + 3.0 and up(), timeout=60, fill=False)
     after = [t for t, _ in probe.states if t > failed_at + 1.0]
     assert len(after) > 100, f"/joints/state: {len(after)} messages in the 2 s after the recorder failed"
     assert bringup.poll() is None

@@ -30,6 +30,14 @@ def _ramp_demand(delay: float = 0.0) -> np.ndarray:
     return np.array([span(t - delay) for t in T])
 
 
+def test_sample_times_that_do_not_increase_are_refused_by_name():
+    demand = _ramp_demand()
+    t = T.copy()
+    t[1] = t[0]  # a tick recorded twice
+    with pytest.raises(ValueError, match=r"sample times must increase: t\[1\] - t\[0\] = 0 s"):
+        transitions(t, demand, demand)
+
+
 def test_a_delayed_copy_follows_at_the_demanded_rate_with_that_lag():
     demand = _ramp_demand()
     found = transitions(T, demand, _ramp_demand(delay=0.2))

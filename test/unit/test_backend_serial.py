@@ -313,9 +313,10 @@ def test_the_board_is_fed_only_within_the_nodes_lease(rig):
     driver.until(lambda: emu.state().watchdog_trips == 1, timeout=2.0, lease=False)
     trip = emu.wait_for("watchdog")
     assert trip.data["counts"] == list(CENTRE) and 200.0 <= trip.data["silent_ms"] < 250.0
-    beats = [t for t, _, m in emu.rx_log if isinstance(m, Heartbeat) and t > stopped]
-    assert all(t - stopped < LEASE + 0.05 for t in beats)  # within the lease (+ the pty's latency)
-    assert trip.t - stopped < LEASE + 0.25  # lease, then the board's 200 ms watchdog (+ latency)
+    fed = [(t, type(m).__name__) for t, _, m in emu.rx_log if stopped < t < trip.t]
+    assert all(t - stopped < LEASE + 0.05 for t, _ in fed), fed  # within the lease (+ the pty's latency)
+    # When the trip then comes is the board's 200 ms watchdog, timed on the board's clock in
+    # test_mcu_emulator: here its event is stamped by the emulator's thread, late by any hold-up.
     driver.until(lambda: emu.state().counts == (191, 128), feed={"shoulder": 6.0})  # released again
     assert emu.state().watchdog_trips == 1
 

@@ -480,10 +480,14 @@ def test_unplug_removes_the_pty_and_the_board_boots_on_a_new_one(emulator):
 def test_a_host_at_another_baud_rate_gets_garbage(emulator):
     wrong = Port(emulator.path, 250000)
     assert emulator.wait_for("baud").data == {"host": 250000, "board": 115200}
-    deadline = time.monotonic() + 3.0
-    while emulator.state().rx_crc_errors + emulator.state().rx_frame_errors < 5:
-        assert time.monotonic() < deadline
-        wrong.send(Hello(3))
+    rejected = lambda: emulator.state().rx_crc_errors + emulator.state().rx_frame_errors
+    # the board's garbage ends a frame where it holds a 0x00 (1 byte in 256): 20 kB make 78 on average
+    sent, deadline = 0, time.monotonic() + 30.0
+    while rejected() < 5:
+        assert time.monotonic() < deadline, f"{rejected()} frames rejected after {sent} bytes"
+        if sent < 20_000:
+            wrong.send(Hello(3))
+            sent += len(encode(Hello(3), 0))
         wrong.serial.read(64)  # paces the HELLOs by the read timeout
     assert not emulator.state().connected
     assert not any(isinstance(msg, Hello) for _, _, msg in emulator.rx_log)  # it never understood one
