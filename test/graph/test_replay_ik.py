@@ -13,9 +13,11 @@ first step until both PIDs have answered it; the PIDs start once the recorder is
 topics, so the bag holds every step from the first. The replay (`spanmorph bag play`, not in
 lockstep) runs once that graph is stopped, on /replay/... names (player remap, IK remaps) in the
 test's own ROS domain, from a copy of the joint states logged at their stamps (one per step): at
-half the sim's pace that is an even 50 Hz. The recording itself logs them in the lockstep graph's
-bursts (up to 20 in 0.1 s of the replay, 4x the mean); replayed as logged, a burst overran the IK's
-10-deep subscription and a quiet CI run lost 59 of the 300 poses.
+a fifth of the sim's pace that is an even 20 Hz, so the IK's 10-deep subscription holds 0.5 s of
+them. The recording itself logs them in the lockstep graph's bursts (up to 20 in 0.1 s of the
+replay, 4x the mean); replayed as logged, a burst overran that subscription and a quiet CI run lost
+59 of the 300 poses. At 50 Hz, a loaded run lost steps 2-7: the IK's first answer took some 0.3 s,
+and the ten newest samples were kept.
 """
 
 from __future__ import annotations
@@ -53,8 +55,8 @@ TIP_TOL = 1e-9
 """[m]: coupled_xy places the tip exactly; the IK round-trip bound of test/unit/test_kinematics.py."""
 ANGLE_TOL = 1e-6
 """[rad]: the slack core.kinematics allows on a joint limit."""
-REPLAY_PACE = 0.5
-"""Sim seconds per wall second of the replay (50 joint states per second)."""
+REPLAY_PACE = 0.2
+"""Sim seconds per wall second of the replay (20 joint states per second)."""
 END_GRACE = 1.0  # [s] of wall time for the recorder to receive the last step's messages
 SPIN = 0.05  # [s] one spin of the test's node waits at most this long
 
