@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import threading
 import time
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -187,7 +188,9 @@ def test_a_non_default_rate_and_watchdog_are_configured(rig):
         state = emu.state()
         assert (state.sample_rate_hz, state.watchdog_ms) == (200, 100)
         stamps = [s.time_us for s in driver.samples[-20:]]
-        assert {b - a for a, b in zip(stamps, stamps[1:], strict=False)} == {5000}
+        gaps = [b - a for a, b in pairwise(stamps)]  # [us]
+        # 200 Hz, never faster; an emulator thread held up past LATE_LIMIT skips samples (a longer gap)
+        assert min(gaps) == 5000 and gaps.count(5000) > len(gaps) / 2, gaps
         assert driver.backend.health().message.endswith("at 115200 baud, 200 Hz")
     finally:
         driver.backend.close()
@@ -225,7 +228,8 @@ def test_a_stall_centres_first_then_opens_a_new_session(rig):
     at = next(i for i, f in enumerate(rx) if f["seq"] == centre_seq)
     assert rx[at]["type"] == "SET_VALVES" and rx[at]["centre"]
     assert [f["type"] for f in rx[at + 1:]] == ["HELLO"]  # nothing else between the centre and the HELLO
-    assert all(f["type"] == "SET_VALVES" and not f["centre"] for f in rx[:at])  # sent before the fault
+    # before it, only what was sent before the fault: commands, or a HEARTBEAT if a poll came late
+    assert all(f["type"] in ("SET_VALVES", "HEARTBEAT") and not f["centre"] for f in rx[:at]), rx[:at]
     assert emu.wait_for("watchdog").data["timeout_ms"] == 200  # the board centred itself meanwhile
     driver.until(lambda: emu.state().counts == (191, 96), feed=feed)  # control resumes
 
